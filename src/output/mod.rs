@@ -1,0 +1,77 @@
+//! Writing results: EXR atlas pages ([`exr`]), the re-exported level with TEXCOORD_1
+//! ([`gltf`]), PNG previews of pages ([`png`]) and the bake report ([`report`]).
+//!
+//! Every file is first written under a temporary name in the output folder; only when all of a
+//! bake's files are written are they renamed into place ([`Staging::commit`]), so a bake that
+//! fails leaves the previous outputs exactly as they were.
+
+pub mod exr;
+pub mod gltf;
+pub mod png;
+pub mod report;
+
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// Files written under temporary names, renamed together on commit, removed on drop otherwise.
+pub struct Staging {
+    files: Vec<(PathBuf, PathBuf)>,
+    committed: bool,
+}
+
+impl Staging {
+    pub fn new() -> Self {
+        Staging {
+            files: Vec::new(),
+            committed: false,
+        }
+    }
+
+    /// Write `bytes` to a temporary file that becomes `dest` on commit.
+    pub fn write(&mut self, dest: &Path, bytes: &[u8]) -> Result<()> {
+        let tmp = tmp_name(dest);
+        std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+        self.files.push((tmp, dest.to_path_buf()));
+        Ok(())
+    }
+
+    /// A temporary path for a writer that needs a path (the EXR encoder); `dest` on commit.
+    pub fn path_for(&mut self, dest: &Path) -> PathBuf {
+        let tmp = tmp_name(dest);
+        self.files.push((tmp.clone(), dest.to_path_buf()));
+        tmp
+    }
+
+    pub fn commit(mut self) -> Result<()> {
+        for (tmp, dest) in &self.files {
+            std::fs::rename(tmp, dest)
+                .with_context(|| format!("cannot move {} to {}", tmp.display(), dest.display()))?;
+        }
+        self.committed = true;
+        Ok(())
+    }
+}
+
+impl Default for Staging {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.committed {
+            for (tmp, _) in &self.files {
+                let _ = std::fs::remove_file(tmp);
+            }
+        }
+    }
+}
+
+fn tmp_name(dest: &Path) -> PathBuf {
+    let name = dest
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    dest.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}

@@ -1,0 +1,64 @@
+//! The bake report, `STEM.bake.json` (DESIGN.md gives the schema). Also what `--json` prints.
+
+use crate::plan::Effect;
+use crate::settings::Settings;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Input {
+    pub path: String,
+    pub sha256: String,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BackendInfo {
+    pub name: String,
+    pub adapter: String,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PageInfo {
+    pub file: String,
+    pub width: u32,
+    pub height: u32,
+    pub texels_covered: u64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Effects {
+    pub simulated: Vec<Effect>,
+    pub skipped: Vec<Effect>,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Stats {
+    pub triangles: u64,
+    pub lights: u64,
+    pub texels: u64,
+    pub samples: u64,
+    pub light_evaluations: u64,
+    pub shadow_rays: u64,
+    pub degenerate_triangles_dropped: u64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub lumel_version: String,
+    pub input: Input,
+    pub settings: Settings,
+    pub backend: BackendInfo,
+    pub pages: Vec<PageInfo>,
+    pub effects: Effects,
+    pub stats: Stats,
+    pub timings_s: BTreeMap<String, f64>,
+    pub warnings: Vec<String>,
+    /// The files this bake wrote (names inside the output folder).
+    pub outputs: Vec<String>,
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    let d = sha2::Sha256::digest(bytes);
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}

@@ -1,0 +1,362 @@
+//! One level's bake, stage by stage: load → unwrap → plan → bvh → raster → bake → post → write.
+//! Each stage is timed into the report. Nothing here computes lighting; it wires the stages.
+
+use crate::bake::{self, Backend, BakeInput, MaterialData, cpu::CpuBackend, gpu::GpuBackend};
+use crate::bvh::Occluders;
+use crate::output::{self, Staging, report::*};
+use crate::plan::{self, EffectPlan};
+use crate::raster::{self, Samples};
+use crate::scene::{self, Scene};
+use crate::settings::{BackendChoice, Overrides, Quality, Settings};
+use crate::unwrap::{self, Atlas};
+use anyhow::{Context, Result, anyhow};
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What to bake and how.
+#[derive(Clone, Debug)]
+pub struct Job {
+    pub input: PathBuf,
+    pub out_dir: PathBuf,
+    pub quality: Quality,
+    pub overrides: Overrides,
+    pub lights: Option<PathBuf>,
+    pub backend: BackendChoice,
+    pub png: bool,
+    /// Progress bars on stderr (only honoured when stderr is a terminal).
+    pub progress: bool,
+}
+
+/// A scene ready to bake: loaded, sidecar applied, settings resolved, unwrapped, planned.
+pub struct Prepared {
+    pub scene: Scene,
+    pub settings: Settings,
+    pub atlas: Atlas,
+    pub plan: EffectPlan,
+    pub input_sha256: String,
+    pub timings: BTreeMap<String, f64>,
+}
+
+fn lap(t: &mut Instant) -> f64 {
+    let s = t.elapsed().as_secs_f64();
+    *t = Instant::now();
+    s
+}
+
+/// Load, apply the lights sidecar and resolve settings.
+pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
+    let bytes = std::fs::read(&job.input)
+        .with_context(|| format!("{}: cannot read file", job.input.display()))?;
+    let sha = sha256_hex(&bytes);
+    let mut scene = scene::load(&job.input)?;
+    if let Some(l) = &job.lights {
+        scene::sidecar::apply(&mut scene, l)?;
+    }
+    let settings = Settings::resolve(job.quality, &job.overrides, scene.texel_density);
+    Ok((scene, settings, sha))
+}
+
+pub fn prepare(job: &Job) -> Result<Prepared> {
+    let mut timings = BTreeMap::new();
+    let mut t = Instant::now();
+    let (mut scene, settings, sha) = load_scene(job)?;
+    timings.insert("load".into(), lap(&mut t));
+    let mut warnings = std::mem::take(&mut scene.warnings);
+    let atlas = unwrap::unwrap(
+        &scene,
+        &unwrap::UnwrapOptions {
+            texel_density: settings.texel_density,
+            page_size: settings.page_size,
+            padding: settings.padding,
+            keep_uvs: settings.keep_uvs,
+        },
+        &mut warnings,
+    )
+    .map_err(|e| anyhow!("{}: unwrap: {e:#}", job.input.display()))?;
+    scene.warnings = warnings;
+    timings.insert("unwrap".into(), lap(&mut t));
+    let plan = plan::plan(&scene);
+    timings.insert("plan".into(), lap(&mut t));
+    Ok(Prepared {
+        scene,
+        settings,
+        atlas,
+        plan,
+        input_sha256: sha,
+        timings,
+    })
+}
+
+/// Pick the backend: `auto` takes a hardware GPU when one exists, else the CPU.
+pub fn choose_backend(
+    choice: BackendChoice,
+    warnings: &mut Vec<String>,
+) -> Result<Box<dyn Backend>> {
+    match choice {
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend)),
+        BackendChoice::Gpu => Ok(Box::new(GpuBackend::new(true)?)),
+        BackendChoice::Auto => {
+            if GpuBackend::hardware_available() {
+                match GpuBackend::new(false) {
+                    Ok(g) => return Ok(Box::new(g)),
+                    Err(e) => warnings.push(format!(
+                        "GPU backend unavailable ({e:#}); baking on the CPU"
+                    )),
+                }
+            }
+            Ok(Box::new(CpuBackend))
+        }
+    }
+}
+
+pub fn materials(scene: &Scene) -> Vec<MaterialData> {
+    scene
+        .materials
+        .iter()
+        .map(|m| MaterialData {
+            ka: m.ka.to_array(),
+            _pad0: 0.0,
+            kd: m.kd.to_array(),
+            _pad1: 0.0,
+        })
+        .collect()
+}
+
+/// The result of the lighting stages, before anything is written.
+pub struct Baked {
+    pub samples: Samples,
+    pub texel_values: Vec<[f32; 3]>,
+    pub pages: Vec<output::exr::Page>,
+    pub counters: bake::Counters,
+    pub backend_name: String,
+    pub adapter: String,
+}
+
+/// bvh → raster → bake → post.
+pub fn bake_prepared(p: &mut Prepared, choice: BackendChoice, progress: bool) -> Result<Baked> {
+    let mut t = Instant::now();
+    let mut backend = choose_backend(choice, &mut p.scene.warnings)?;
+    let occluder_tris = plan::occluder_triangles(&p.scene);
+    let needs_bvh = p.plan.variant.shadows;
+    let occluders = Occluders::build(
+        if needs_bvh { &occluder_tris } else { &[] },
+        backend.layout(),
+        p.settings.bvh_quality,
+    );
+    p.timings.insert("bvh".into(), lap(&mut t));
+    let samples = raster::rasterize(&p.scene, &p.atlas, p.settings.samples);
+    let tiles = plan::light_tiles(&samples.samples, &p.plan.light_data, p.settings.cull_lights);
+    p.timings.insert("raster".into(), lap(&mut t));
+
+    let mats = materials(&p.scene);
+    let diag = p.scene.diagonal();
+    let input = BakeInput {
+        samples: &samples.samples,
+        tiles: &tiles,
+        lights: &p.plan.light_data,
+        materials: &mats,
+        ambient: p.plan.ambient.unwrap_or([0.0; 3]),
+        variant: p.plan.variant,
+        shadow_samples: p.settings.shadow_samples,
+        adaptive_k: p.settings.adaptive_shadow_k,
+        scene_scale: p.scene.extent(),
+        far: 2.0 * diag + p.scene.extent(),
+        occluders: &occluders,
+    };
+    let bar = progress_bar(progress, samples.samples.len() as u64, "baking");
+    let report = |done: u64, _total: u64| {
+        if let Some(b) = &bar {
+            b.set_position(done);
+        }
+    };
+    let mut result = backend.bake(&input, &report);
+    if result.is_err() && choice == BackendChoice::Auto && backend.name() == "gpu" {
+        let e = result.err().unwrap();
+        p.scene
+            .warnings
+            .push(format!("GPU bake failed ({e:#}); re-baked on the CPU"));
+        backend = Box::new(CpuBackend);
+        let occ = Occluders::build(
+            if needs_bvh { &occluder_tris } else { &[] },
+            backend.layout(),
+            p.settings.bvh_quality,
+        );
+        let input = BakeInput {
+            occluders: &occ,
+            ..input
+        };
+        result = backend.bake(&input, &report);
+    }
+    let out = result?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let texel_values = bake::reduce_to_texels(&samples.texels, &out.irradiance);
+    p.timings.insert("bake".into(), lap(&mut t));
+    let mut pages = crate::post::build_pages(
+        p.atlas.pages,
+        p.atlas.page_size,
+        &samples.texels,
+        &texel_values,
+    );
+    for page in &mut pages {
+        crate::post::dilate(page, p.settings.padding + 2);
+    }
+    p.timings.insert("post".into(), lap(&mut t));
+    Ok(Baked {
+        samples,
+        texel_values,
+        pages,
+        counters: out.counters,
+        backend_name: backend.name().to_string(),
+        adapter: backend.adapter(),
+    })
+}
+
+fn progress_bar(enabled: bool, len: u64, what: &str) -> Option<indicatif::ProgressBar> {
+    if !enabled || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>8} [{bar:40}] {percent:>3}% eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    b.set_message(what.to_string());
+    Some(b)
+}
+
+pub fn stem_of(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "level".into())
+}
+
+/// Bake one level and write its outputs atomically.
+pub fn run(job: &Job) -> Result<Report> {
+    let total = Instant::now();
+    let mut p = prepare(job)?;
+    let baked = bake_prepared(&mut p, job.backend, job.progress)?;
+    let mut t = Instant::now();
+    let report = write_outputs(job, &mut p, &baked)?;
+    let mut report = report;
+    report.timings_s.insert("write".into(), lap(&mut t));
+    report
+        .timings_s
+        .insert("total".into(), total.elapsed().as_secs_f64());
+    // The report is rewritten with the final timings (the only file written after the commit;
+    // itself written atomically).
+    let path = job
+        .out_dir
+        .join(format!("{}.bake.json", stem_of(&job.input)));
+    let mut st = Staging::new();
+    st.write(&path, &serde_json::to_vec_pretty(&report)?)?;
+    st.commit()?;
+    Ok(report)
+}
+
+fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<Report> {
+    let dir = &job.out_dir;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create output folder {}", dir.display()))?;
+    let stem = stem_of(&job.input);
+    let mut st = Staging::new();
+    let mut pages = Vec::new();
+    let mut outputs = Vec::new();
+    let mut clamped = 0;
+    let exposure = output::png::auto_exposure(&baked.pages.iter().collect::<Vec<_>>());
+    for (i, page) in baked.pages.iter().enumerate() {
+        let file = format!("{stem}_lm{i}.exr");
+        let tmp = st.path_for(&dir.join(&file));
+        clamped += output::exr::write_page(&tmp, page, p.settings.half_float)?;
+        pages.push(PageInfo {
+            file: file.clone(),
+            width: page.width as u32,
+            height: page.height as u32,
+            texels_covered: page.rgba.iter().filter(|px| px[3] > 0.0).count() as u64,
+        });
+        outputs.push(file);
+        if job.png {
+            let f = format!("{stem}_lm{i}.png");
+            st.write(&dir.join(&f), &output::png::encode_page(page, exposure)?)?;
+            outputs.push(f);
+        }
+    }
+    if clamped > 0 {
+        p.scene.warnings.push(format!(
+            "{clamped} values above 65504 were clamped for half-float output"
+        ));
+    }
+    let glb = p.scene.source.is_glb;
+    let bin_name = format!("{stem}.bin");
+    let (json, bin) = output::gltf::export(
+        &p.scene,
+        &p.atlas,
+        dir,
+        if glb { None } else { Some(&bin_name) },
+    )?;
+    if glb {
+        let f = format!("{stem}.glb");
+        st.write(&dir.join(&f), &output::gltf::encode(&json, &bin, true)?)?;
+        outputs.push(f);
+    } else {
+        let f = format!("{stem}.gltf");
+        st.write(&dir.join(&f), &output::gltf::encode(&json, &bin, false)?)?;
+        outputs.push(f);
+        if !bin.is_empty() {
+            st.write(&dir.join(&bin_name), &bin)?;
+            outputs.push(bin_name);
+        }
+    }
+    let report = Report {
+        lumel_version: crate::VERSION.to_string(),
+        input: Input {
+            path: job.input.display().to_string(),
+            sha256: p.input_sha256.clone(),
+        },
+        settings: p.settings.clone(),
+        backend: BackendInfo {
+            name: baked.backend_name.clone(),
+            adapter: baked.adapter.clone(),
+        },
+        pages,
+        effects: Effects {
+            simulated: p.plan.simulated.clone(),
+            skipped: p.plan.skipped.clone(),
+        },
+        stats: Stats {
+            triangles: p.scene.triangle_count() as u64,
+            lights: p.scene.lights.len() as u64,
+            texels: baked.samples.texels.len() as u64,
+            samples: baked.samples.samples.len() as u64,
+            light_evaluations: baked.counters.light_evaluations,
+            shadow_rays: baked.counters.shadow_rays,
+            degenerate_triangles_dropped: p.scene.degenerate_dropped as u64,
+        },
+        timings_s: p.timings.clone(),
+        warnings: p.scene.warnings.clone(),
+        outputs: {
+            let mut o = outputs.clone();
+            o.push(format!("{stem}.bake.json"));
+            o
+        },
+    };
+    st.write(
+        &dir.join(format!("{stem}.bake.json")),
+        &serde_json::to_vec_pretty(&report)?,
+    )?;
+    st.commit()?;
+    // Pages left over from an earlier bake with more pages would be mistaken for this one's.
+    for i in baked.pages.len().. {
+        let stale = dir.join(format!("{stem}_lm{i}.exr"));
+        if !stale.exists() {
+            break;
+        }
+        let _ = std::fs::remove_file(&stale);
+        let _ = std::fs::remove_file(dir.join(format!("{stem}_lm{i}.png")));
+    }
+    Ok(report)
+}

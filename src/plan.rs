@@ -1,0 +1,418 @@
+//! The effect plan: which terms of the model each light needs, which can be skipped, and why.
+//!
+//! Everything the backends skip is decided here, once, and reported: a light whose plan says
+//! "no shadows" reaches the backends without its shadow flag, so no backend can trace rays for
+//! it; the shader variant is specialised from the same plan. `lumel inspect` prints this object.
+
+use crate::lights::{self, Falloff, LightData, LightKind};
+use crate::raster::Sample;
+use crate::scene::Scene;
+use glam::Vec3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Effect {
+    pub effect: String,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub lights: Vec<usize>,
+    pub why: String,
+}
+
+/// What the plan decided for one light.
+#[derive(Clone, Debug, Serialize)]
+pub struct LightPlan {
+    pub index: usize,
+    pub name: String,
+    pub kind: LightKind,
+    pub attenuation: &'static str,
+    pub shadows: bool,
+    pub shadow_reason: String,
+    /// Range sphere (centre, radius), if the light has one.
+    pub influence_radius: Option<f32>,
+    pub soft: bool,
+}
+
+/// Which code paths the bake needs: the GPU shader is compiled with exactly these switched on
+/// (WGSL override constants), and the CPU loop never enters the others.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Variant {
+    pub ambient: bool,
+    pub point: bool,
+    pub spot: bool,
+    pub directional: bool,
+    pub physical: bool,
+    pub polynomial: bool,
+    pub sphere: bool,
+    pub shadows: bool,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EffectPlan {
+    pub ambient: Option<[f32; 3]>,
+    pub lights: Vec<LightPlan>,
+    pub simulated: Vec<Effect>,
+    pub skipped: Vec<Effect>,
+    pub variant: Variant,
+    #[serde(skip)]
+    pub light_data: Vec<LightData>,
+}
+
+/// Occluding triangles in world space (nodes with `cast_shadows: false` excluded).
+pub fn occluder_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
+    scene
+        .instances
+        .iter()
+        .filter(|i| i.cast_shadows)
+        .flat_map(|i| {
+            i.triangles
+                .iter()
+                .map(move |t| t.map(|k| i.positions[k as usize]))
+        })
+        .collect()
+}
+
+/// Receiving triangles (baked instances).
+fn receiver_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
+    scene
+        .instances
+        .iter()
+        .filter(|i| i.bake)
+        .flat_map(|i| {
+            i.triangles
+                .iter()
+                .map(move |t| t.map(|k| i.positions[k as usize]))
+        })
+        .collect()
+}
+
+/// Can no triangle of the set shadow another? True when every vertex lies behind or on every
+/// triangle's plane (the set is one convex surface, wound outwards; a single plane is the flat
+/// case). Larger sets are not examined: proving it would cost more than the rays.
+fn is_convex_set(tris: &[[Vec3; 3]], tol: f32) -> bool {
+    const MAX: usize = 4096;
+    if tris.len() > MAX {
+        return false;
+    }
+    tris.par_iter().all(|t| {
+        let n = (t[1] - t[0]).cross(t[2] - t[0]);
+        let len = n.length();
+        if len <= 0.0 {
+            return true;
+        }
+        let n = n / len;
+        tris.iter()
+            .all(|u| u.iter().all(|v| n.dot(*v - t[0]) <= tol))
+    })
+}
+
+fn tri_in_sphere(t: &[Vec3; 3], c: Vec3, r: f32) -> bool {
+    // Conservative: the triangle's bounding box against the sphere.
+    let lo = t[0].min(t[1]).min(t[2]);
+    let hi = t[0].max(t[1]).max(t[2]);
+    let q = c.clamp(lo, hi);
+    (q - c).length_squared() <= r * r
+}
+
+pub fn plan(scene: &Scene) -> EffectPlan {
+    let diag = scene.diagonal();
+    let tol = 1e-6 * diag;
+    let min_dist = lights::min_distance(diag);
+    let occluders = occluder_triangles(scene);
+    let receivers = receiver_triangles(scene);
+    let all_receivers_occlude = scene.instances.iter().all(|i| !i.bake || i.cast_shadows);
+    let whole_scene_convex = all_receivers_occlude && is_convex_set(&occluders, tol);
+
+    let mut light_plans = Vec::new();
+    let mut light_data = Vec::new();
+    let mut variant = Variant::default();
+    for (i, l) in scene.lights.iter().enumerate() {
+        let mut d = LightData::from_light(l, min_dist);
+        let influence = match (l.kind, l.range) {
+            (LightKind::Directional, _) => None,
+            (_, Some(r)) => Some(r),
+            _ => None,
+        };
+        let (shadows, reason) = if !l.cast_shadows {
+            (false, "the light has cast_shadows: false".to_string())
+        } else if occluders.is_empty() {
+            (false, "no geometry casts shadows".to_string())
+        } else if whole_scene_convex {
+            (
+                false,
+                "the only geometry is one plane or one convex surface: nothing can lie between the light and a lit point"
+                    .to_string(),
+            )
+        } else if let Some(r) = influence {
+            let c = l.position;
+            let occ_in: Vec<[Vec3; 3]> = occluders
+                .iter()
+                .filter(|t| tri_in_sphere(t, c, r))
+                .copied()
+                .collect();
+            let rec_in = receivers.iter().filter(|t| tri_in_sphere(t, c, r)).count();
+            if occ_in.is_empty() {
+                (
+                    false,
+                    "no occluding triangle lies within the light's range".to_string(),
+                )
+            } else if all_receivers_occlude && rec_in <= occ_in.len() && is_convex_set(&occ_in, tol)
+            {
+                (
+                    false,
+                    "the geometry within the light's range is one plane or convex surface"
+                        .to_string(),
+                )
+            } else {
+                (
+                    true,
+                    format!("{} occluding triangles within range", occ_in.len()),
+                )
+            }
+        } else {
+            (true, format!("{} occluding triangles", occluders.len()))
+        };
+        if !shadows {
+            d.flags &= !lights::FLAG_CASTS_SHADOWS;
+        }
+        match l.kind {
+            LightKind::Point => variant.point = true,
+            LightKind::Spot => {
+                variant.point = true;
+                variant.spot = true
+            }
+            LightKind::Directional => variant.directional = true,
+        }
+        if l.kind != LightKind::Directional {
+            match l.falloff {
+                Falloff::Physical => variant.physical = true,
+                Falloff::Polynomial(_) => variant.polynomial = true,
+            }
+        }
+        let soft = d.radius > 0.0;
+        variant.sphere |= soft;
+        variant.shadows |= shadows;
+        light_plans.push(LightPlan {
+            index: i,
+            name: l.name.clone(),
+            kind: l.kind,
+            attenuation: match (l.kind, l.falloff) {
+                (LightKind::Directional, _) => "none (directional: intensity is irradiance)",
+                (_, Falloff::Physical) if l.range.is_some() => "physical 1/d² with range window",
+                (_, Falloff::Physical) => "physical 1/d²",
+                (_, Falloff::Polynomial(_)) => "Phong polynomial min(1/(c1+c2·d+c3·d²), 1)",
+            },
+            shadows,
+            shadow_reason: reason,
+            influence_radius: influence,
+            soft,
+        });
+        light_data.push(d);
+    }
+
+    let ambient = scene.ambient.filter(|a| a.max_element() > 0.0);
+    variant.ambient = ambient.is_some();
+    let mut simulated = Vec::new();
+    let mut skipped = Vec::new();
+    let eff = |e: &str, lights: Vec<usize>, why: String| Effect {
+        effect: e.to_string(),
+        lights,
+        why,
+    };
+    let ids = |f: &dyn Fn(&LightPlan) -> bool| -> Vec<usize> {
+        light_plans
+            .iter()
+            .filter(|p| f(p))
+            .map(|p| p.index)
+            .collect()
+    };
+    match ambient {
+        Some(a) => simulated.push(eff(
+            "ambient",
+            vec![],
+            format!("I_a = {:?}: I_a·K_a on every texel", a.to_array()),
+        )),
+        None => skipped.push(eff(
+            "ambient",
+            vec![],
+            "the scene sets no ambient (I_a = 0): no ambient pass".into(),
+        )),
+    }
+    if light_plans.is_empty() {
+        skipped.push(eff(
+            "direct_diffuse",
+            vec![],
+            "the scene has no lights".into(),
+        ));
+    } else {
+        simulated.push(eff(
+            "direct_diffuse",
+            ids(&|_| true),
+            "K_d·I_p·max(N·L, 0) for each light".into(),
+        ));
+    }
+    let att = ids(&|p| p.kind != LightKind::Directional);
+    if !att.is_empty() {
+        simulated.push(eff(
+            "distance_attenuation",
+            att,
+            "point and spot lights fall off with distance".into(),
+        ));
+    }
+    let dir = ids(&|p| p.kind == LightKind::Directional);
+    if !dir.is_empty() {
+        skipped.push(eff(
+            "distance_attenuation",
+            vec![],
+            format!(
+                "directional lights {dir:?}: infinitely far, their intensity is already irradiance"
+            ),
+        ));
+    }
+    let spots = ids(&|p| p.kind == LightKind::Spot);
+    if !spots.is_empty() {
+        simulated.push(eff("spot_cone", spots, "smooth glTF cone edge a²".into()));
+    }
+    let ranged = ids(&|p| p.influence_radius.is_some());
+    if !ranged.is_empty() {
+        simulated.push(eff(
+            "light_culling",
+            ranged,
+            "range-limited lights are evaluated only for texel tiles their range sphere reaches"
+                .into(),
+        ));
+    }
+    let sh = ids(&|p| p.shadows);
+    if !sh.is_empty() {
+        simulated.push(eff("shadows", sh, "occlusion rays through the BVH".into()));
+    }
+    for p in light_plans.iter().filter(|p| !p.shadows) {
+        skipped.push(eff("shadows", vec![p.index], p.shadow_reason.clone()));
+    }
+    let soft = ids(&|p| p.soft);
+    if !soft.is_empty() {
+        simulated.push(eff(
+            "soft_shadows",
+            soft,
+            "sphere lights: stratified shadow rays over the solid angle".into(),
+        ));
+    }
+    skipped.push(eff(
+        "specular",
+        vec![],
+        "(R·V)^n depends on the viewer: the run-time shader's term".into(),
+    ));
+    skipped.push(eff(
+        "depth_cueing",
+        vec![],
+        "atmospheric attenuation depends on the viewer: the run-time shader's term".into(),
+    ));
+    let emissive: Vec<usize> = scene
+        .materials
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| m.emissive.max_element() > 0.0)
+        .map(|(i, _)| i)
+        .collect();
+    if !emissive.is_empty() {
+        skipped.push(eff(
+            "emissive",
+            vec![],
+            format!("materials {emissive:?} are emissive; area lights are not simulated yet (give the level punctual lights)"),
+        ));
+    }
+    skipped.push(eff(
+        "indirect",
+        vec![],
+        "light bounces are outside the Phong model this baker implements".into(),
+    ));
+
+    EffectPlan {
+        ambient: ambient.map(|a| a.to_array()),
+        lights: light_plans,
+        simulated,
+        skipped,
+        variant,
+        light_data,
+    }
+}
+
+/// Per-tile light lists: tile `t` covers samples `t·TILE .. (t+1)·TILE` (samples are in texel
+/// order, so a tile is a small patch of one chart) and lists the lights that can reach it.
+pub const TILE: usize = 64;
+
+#[derive(Clone, Debug)]
+pub struct LightTiles {
+    /// `offsets[t]..offsets[t+1]` indexes `lights` for tile t.
+    pub offsets: Vec<u32>,
+    pub lights: Vec<u32>,
+}
+
+/// Cull range-limited lights per tile (`cull = false`: every light in every tile, the
+/// brute-force path the tests compare against).
+pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> LightTiles {
+    let ntiles = samples.len().div_ceil(TILE);
+    let all: Vec<u32> = (0..lights.len() as u32).collect();
+    let lists: Vec<Vec<u32>> = (0..ntiles)
+        .into_par_iter()
+        .map(|t| {
+            if !cull {
+                return all.clone();
+            }
+            let chunk = &samples[t * TILE..((t + 1) * TILE).min(samples.len())];
+            let mut lo = Vec3::splat(f32::INFINITY);
+            let mut hi = Vec3::splat(f32::NEG_INFINITY);
+            for s in chunk {
+                lo = lo.min(Vec3::from(s.position));
+                hi = hi.max(Vec3::from(s.position));
+            }
+            let centre = (lo + hi) * 0.5;
+            let half = (hi - lo).length() * 0.5;
+            all.iter()
+                .copied()
+                .filter(|&i| reaches(&lights[i as usize], lo, hi, centre, half))
+                .collect()
+        })
+        .collect();
+    let mut offsets = Vec::with_capacity(ntiles + 1);
+    let mut flat = Vec::new();
+    offsets.push(0);
+    for l in lists {
+        flat.extend(l);
+        offsets.push(flat.len() as u32);
+    }
+    LightTiles {
+        offsets,
+        lights: flat,
+    }
+}
+
+/// Can the light reach any point of the box? Conservative.
+fn reaches(l: &LightData, lo: Vec3, hi: Vec3, centre: Vec3, half: f32) -> bool {
+    if l.kind == lights::KIND_DIRECTIONAL {
+        return true;
+    }
+    let p = Vec3::from(l.position);
+    if l.range > 0.0 {
+        let q = p.clamp(lo, hi);
+        if (q - p).length() >= l.range {
+            return false;
+        }
+    }
+    if l.kind == lights::KIND_SPOT && l.radius == 0.0 {
+        // Sphere (box's bounding sphere) against the outer cone.
+        let axis = Vec3::from(l.direction);
+        let v = centre - p;
+        let dist = v.length();
+        if dist > half {
+            let cos_outer = -l.cone_offset / l.cone_scale;
+            let outer = cos_outer.clamp(-1.0, 1.0).acos();
+            let angle = (v.dot(axis) / dist).clamp(-1.0, 1.0).acos();
+            let spread = (half / dist).clamp(-1.0, 1.0).asin();
+            if angle - spread > outer + 1e-4 {
+                return false;
+            }
+        }
+    }
+    true
+}

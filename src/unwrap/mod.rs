@@ -1,0 +1,201 @@
+//! Lightmap UVs: xatlas charts packed into pages of `page_size`², one set of charts per mesh
+//! instance (instances are lit differently, so they never share texels) — or, with
+//! `--keep-uvs`, the asset's own TEXCOORD_1 on a single page.
+//!
+//! UVs here are in texels of their page: x to the right, y down from the first scan line, the
+//! centre of texel (i, j) at (i + ½, j + ½) — glTF's convention once divided by the page size.
+
+mod xatlas_shim;
+
+use crate::scene::Scene;
+use anyhow::{Result, bail};
+use glam::Vec2;
+
+/// One vertex of an unwrapped instance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UvVertex {
+    /// Index of the source vertex (into `MeshInstance::positions`).
+    pub xref: u32,
+    pub page: u32,
+    /// Texel coordinates on `page`.
+    pub uv: Vec2,
+}
+
+/// The unwrap of one baked instance: vertices split where chart seams cut the mesh.
+#[derive(Clone, Debug)]
+pub struct InstanceUv {
+    pub instance: usize,
+    pub vertices: Vec<UvVertex>,
+    pub triangles: Vec<[u32; 3]>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Atlas {
+    pub page_size: u32,
+    pub pages: u32,
+    pub instances: Vec<InstanceUv>,
+    /// Texels per metre actually used for the packing.
+    pub texel_density: f32,
+}
+
+pub struct UnwrapOptions {
+    pub texel_density: f32,
+    pub page_size: u32,
+    pub padding: u32,
+    pub keep_uvs: bool,
+}
+
+pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -> Result<Atlas> {
+    if opts.keep_uvs {
+        return keep_uvs(scene, opts);
+    }
+    let baked: Vec<usize> = (0..scene.instances.len())
+        .filter(|&i| scene.instances[i].bake)
+        .collect();
+    if baked.is_empty() {
+        return Ok(Atlas {
+            page_size: opts.page_size,
+            pages: 0,
+            instances: Vec::new(),
+            texel_density: opts.texel_density,
+        });
+    }
+    xatlas_shim::silence();
+    let mut atlas = xatlas_rs::Xatlas::new();
+    // Keep the per-mesh buffers alive until Generate has copied them.
+    let mut keep = Vec::new();
+    for &i in &baked {
+        let inst = &scene.instances[i];
+        // A node's own texel density scales its geometry as xatlas sees it.
+        let s = inst.texel_density.unwrap_or(opts.texel_density) / opts.texel_density;
+        let pos: Vec<f32> = inst
+            .positions
+            .iter()
+            .flat_map(|p| (*p * s).to_array())
+            .collect();
+        let nrm: Vec<f32> = inst.normals.iter().flat_map(|n| n.to_array()).collect();
+        let idx: Vec<u32> = inst.triangles.iter().flatten().copied().collect();
+        keep.push((pos, nrm, idx));
+    }
+    for (pos, nrm, idx) in &keep {
+        let decl = xatlas_rs::MeshDecl {
+            vertex_count: (pos.len() / 3) as u32,
+            vertex_position_data: bytemuck::cast_slice(pos),
+            vertex_position_stride: 12,
+            vertex_normal_data: bytemuck::cast_slice(nrm),
+            vertex_normal_stride: 12,
+            index_count: idx.len() as u32,
+            index_data: bytemuck::cast_slice(idx),
+            index_format: xatlas_rs::IndexFormat::Uint32,
+            ..Default::default()
+        };
+        atlas.add_mesh(&decl);
+    }
+    let pack = xatlas_rs::PackOptions {
+        texels_per_unit: opts.texel_density,
+        resolution: opts.page_size,
+        // Charts bigger than a page are scaled down to fit rather than dropped.
+        max_chart_size: opts.page_size.saturating_sub(2 * opts.padding + 4).max(8),
+        conservative: true,
+        padding: opts.padding,
+        attempts: 4096,
+        block_align: false,
+    };
+    atlas.generate_simple(xatlas_rs::ChartOptions::default(), pack);
+    let meshes = atlas.meshes();
+    if meshes.len() != baked.len() {
+        bail!(
+            "xatlas returned {} meshes for {} inputs (a mesh it could not chart)",
+            meshes.len(),
+            baked.len()
+        );
+    }
+    let mut out = Vec::new();
+    let mut pages = 0u32;
+    let mut unpacked = 0usize;
+    for (m, &i) in meshes.iter().zip(&baked) {
+        let inst = &scene.instances[i];
+        let vertices: Vec<UvVertex> = m
+            .vertices
+            .iter()
+            .map(|v| UvVertex {
+                xref: v.xref,
+                page: v.atlas_index,
+                uv: Vec2::new(v.uv[0], v.uv[1]),
+            })
+            .collect();
+        let mut triangles = Vec::with_capacity(m.indices.len() / 3);
+        for t in m.indices.chunks_exact(3) {
+            let tri = [t[0], t[1], t[2]];
+            let ok = tri.iter().all(|&k| {
+                let v = vertices.get(k as usize);
+                v.is_some_and(|v| {
+                    v.page != u32::MAX
+                        && (v.xref as usize) < inst.positions.len()
+                        && v.uv.is_finite()
+                        && v.uv.min_element() >= 0.0
+                        && v.uv.max_element() <= opts.page_size as f32
+                })
+            }) && vertices[tri[0] as usize].page == vertices[tri[1] as usize].page
+                && vertices[tri[0] as usize].page == vertices[tri[2] as usize].page;
+            if ok {
+                pages = pages.max(vertices[tri[0] as usize].page + 1);
+                triangles.push(tri);
+            } else {
+                unpacked += 1;
+            }
+        }
+        out.push(InstanceUv {
+            instance: i,
+            vertices,
+            triangles,
+        });
+    }
+    if unpacked > 0 {
+        warnings.push(format!(
+            "{unpacked} triangles could not be placed in the atlas and get no lightmap"
+        ));
+    }
+    Ok(Atlas {
+        page_size: opts.page_size,
+        pages,
+        instances: out,
+        texel_density: opts.texel_density,
+    })
+}
+
+fn keep_uvs(scene: &Scene, opts: &UnwrapOptions) -> Result<Atlas> {
+    let mut out = Vec::new();
+    let s = opts.page_size as f32;
+    for (i, inst) in scene.instances.iter().enumerate() {
+        if !inst.bake {
+            continue;
+        }
+        let Some(uv1) = &inst.uv1 else {
+            bail!(
+                "{}: --keep-uvs needs TEXCOORD_1, and this primitive has none",
+                inst.name
+            );
+        };
+        let vertices = uv1
+            .iter()
+            .enumerate()
+            .map(|(k, uv)| UvVertex {
+                xref: k as u32,
+                page: 0,
+                uv: *uv * s,
+            })
+            .collect();
+        out.push(InstanceUv {
+            instance: i,
+            vertices,
+            triangles: inst.triangles.clone(),
+        });
+    }
+    Ok(Atlas {
+        page_size: opts.page_size,
+        pages: if out.is_empty() { 0 } else { 1 },
+        instances: out,
+        texel_density: opts.texel_density,
+    })
+}
