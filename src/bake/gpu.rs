@@ -1,16 +1,147 @@
-//! Placeholder while the wgpu backend is written.
-use super::{Backend, BakeInput, BakeOutput};
-use crate::bvh::Layout;
-use anyhow::{Result, bail};
+//! The wgpu compute backend: the same `BakeInput` as the CPU backend, one invocation per sample.
+//!
+//! Setup is plain and explicit (as in the wgpu examples): pick the best adapter, create a device
+//! with the adapter's limits, build one pipeline specialised from the effect plan (override
+//! constants), upload lights, materials, tile lists and the obvhs BVH2 as storage buffers, then
+//! dispatch the samples in chunks. Chunks keep every binding within the adapter's
+//! `max_storage_buffer_binding_size` and are sized from the measured rate so no dispatch runs
+//! longer than ~0.25 s (well inside a 2 s OS watchdog such as Windows TDR).
 
-pub struct GpuBackend;
+use super::{Backend, BakeInput, BakeOutput, Counters};
+use crate::bvh::Layout;
+use crate::raster::Sample;
+use anyhow::{Context, Result, anyhow, bail};
+use bytemuck::{Pod, Zeroable};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+use wgpu::util::DeviceExt;
+
+const SHADER: &str = concat!(
+    include_str!("../../shaders/lighting.wgsl"),
+    include_str!("../../shaders/occlusion.wgsl"),
+    include_str!("../../shaders/bake.wgsl"),
+);
+const WG: u32 = 64;
+/// Target wall time of one dispatch.
+const TARGET_DISPATCH_S: f64 = 0.25;
+/// Largest BVH depth the shader's fixed stack handles.
+const MAX_DEPTH: usize = 64;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    ambient: [f32; 3],
+    sample_offset: u32,
+    sample_count: u32,
+    shadow_samples: u32,
+    adaptive_k: u32,
+    tile_count: u32,
+    scene_scale: f32,
+    far: f32,
+    _pad: [u32; 2],
+}
+
+pub struct GpuBackend {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    limits: wgpu::Limits,
+    lost: Arc<Mutex<Option<String>>>,
+}
+
+fn rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 4,
+        wgpu::DeviceType::IntegratedGpu => 3,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 1,
+        wgpu::DeviceType::Other => 0,
+    }
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12;
+    wgpu::Instance::new(desc)
+}
+
+/// Adapters best first: discrete > integrated > virtual > CPU/software.
+fn adapters() -> Vec<wgpu::Adapter> {
+    let inst = instance();
+    let mut a = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+    a.sort_by_key(|x| std::cmp::Reverse(rank(x.get_info().device_type)));
+    a
+}
 
 impl GpuBackend {
-    pub fn new(_allow_software: bool) -> Result<Self> {
-        bail!("no GPU adapter")
-    }
+    /// Is there a hardware GPU (not a software rasteriser)? `--backend auto` asks this.
     pub fn hardware_available() -> bool {
-        false
+        adapters()
+            .iter()
+            .any(|a| rank(a.get_info().device_type) >= 2)
+    }
+
+    /// The best adapter; `allow_software` admits CPU adapters such as lavapipe.
+    pub fn new(allow_software: bool) -> Result<Self> {
+        let list = adapters();
+        let adapter = list
+            .into_iter()
+            .find(|a| allow_software || rank(a.get_info().device_type) >= 2)
+            .ok_or_else(|| {
+                anyhow!("no GPU adapter found (install a Vulkan driver; for CI, Debian's mesa-vulkan-drivers provides lavapipe)")
+            })?;
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("lumel"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .with_context(|| format!("cannot open GPU device on {}", info.name))?;
+        let lost = Arc::new(Mutex::new(None));
+        let l2 = lost.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            *l2.lock().unwrap() = Some(format!("{reason:?}: {msg}"));
+        });
+        Ok(GpuBackend {
+            device,
+            queue,
+            info,
+            limits,
+            lost,
+        })
+    }
+
+    fn check_lost(&self) -> Result<()> {
+        if let Some(m) = self.lost.lock().unwrap().clone() {
+            bail!("GPU device lost ({m})");
+        }
+        Ok(())
+    }
+
+    fn storage(&self, label: &str, bytes: &[u8]) -> Result<wgpu::Buffer> {
+        let max = self.limits.max_storage_buffer_binding_size as usize;
+        if bytes.len() > max {
+            bail!(
+                "{label} needs {} MiB but the adapter binds at most {} MiB",
+                bytes.len() >> 20,
+                max >> 20
+            );
+        }
+        // Empty bindings are not allowed: pad to one 48-byte element.
+        let data: Vec<u8> = if bytes.is_empty() {
+            vec![0; 48]
+        } else {
+            bytes.to_vec()
+        };
+        Ok(self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: &data,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            }))
     }
 }
 
@@ -18,13 +149,233 @@ impl Backend for GpuBackend {
     fn name(&self) -> &'static str {
         "gpu"
     }
+
     fn adapter(&self) -> String {
-        String::new()
+        format!(
+            "{} ({:?}, {:?}, driver {} {})",
+            self.info.name,
+            self.info.device_type,
+            self.info.backend,
+            self.info.driver,
+            self.info.driver_info
+        )
     }
+
     fn layout(&self) -> Layout {
         Layout::Bvh2
     }
-    fn bake(&mut self, _input: &BakeInput, _p: &(dyn Fn(u64, u64) + Sync)) -> Result<BakeOutput> {
-        bail!("no GPU")
+
+    fn bake(
+        &mut self,
+        input: &BakeInput,
+        progress: &(dyn Fn(u64, u64) + Sync),
+    ) -> Result<BakeOutput> {
+        let n = input.samples.len();
+        if n == 0 {
+            return Ok(BakeOutput {
+                irradiance: Vec::new(),
+                counters: Counters::default(),
+            });
+        }
+        let dev = &self.device;
+        let v = input.variant;
+        let shadows = v.shadows && !input.occluders.is_empty();
+        let (nodes, tris): (Vec<u8>, Vec<u8>) = match input.occluders.bvh2() {
+            Some(b) if shadows => {
+                let depth = b.depth(0);
+                if depth > MAX_DEPTH {
+                    bail!("BVH depth {depth} exceeds the GPU traversal stack ({MAX_DEPTH})");
+                }
+                (
+                    bytemuck::cast_slice(&b.nodes).to_vec(),
+                    bytemuck::cast_slice(&input.occluders.tris).to_vec(),
+                )
+            }
+            _ => (Vec::new(), Vec::new()),
+        };
+        let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("lumel bake"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        let b = |x: bool| if x { 1.0 } else { 0.0 };
+        let constants = [
+            ("HAS_AMBIENT", b(v.ambient)),
+            ("HAS_SPOT", b(v.spot)),
+            ("HAS_DIRECTIONAL", b(v.directional)),
+            ("HAS_POLYNOMIAL", b(v.polynomial)),
+            ("HAS_SPHERE", b(v.sphere)),
+            ("HAS_SHADOWS", b(shadows)),
+            ("WG", WG as f64),
+        ];
+        let pipeline = dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("lumel bake"),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &constants,
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            bail!("GPU pipeline failed to build: {e}");
+        }
+
+        let oom = dev.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let lights = self.storage("lights", bytemuck::cast_slice(input.lights))?;
+        let materials = self.storage("materials", bytemuck::cast_slice(input.materials))?;
+        let mut tiles: Vec<u32> = input.tiles.offsets.clone();
+        tiles.extend_from_slice(&input.tiles.lights);
+        let tiles_buf = self.storage("tile light lists", bytemuck::cast_slice(&tiles))?;
+        let nodes_buf = self.storage("BVH nodes", &nodes)?;
+        let tris_buf = self.storage("BVH triangles", &tris)?;
+
+        // Chunk size: bounded by the binding limit of the samples and results buffers.
+        let max_bind = self.limits.max_storage_buffer_binding_size as usize;
+        let max_groups = self.limits.max_compute_workgroups_per_dimension as usize;
+        let cap = (max_bind / std::mem::size_of::<Sample>())
+            .min(max_groups * WG as usize)
+            .min(1 << 22)
+            / crate::plan::TILE
+            * crate::plan::TILE;
+        let cap = cap.max(crate::plan::TILE);
+        let samples_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("samples"),
+            size: (cap * std::mem::size_of::<Sample>()) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let result_size = (cap * 16) as u64;
+        let result_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("result"),
+            size: result_size,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let counters_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("counters"),
+            size: 8,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_SRC
+                | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let readback = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: result_size + 8,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let params_buf = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("params"),
+            size: std::mem::size_of::<Params>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        if let Some(e) = pollster::block_on(oom.pop()) {
+            bail!("GPU out of memory: {e}");
+        }
+        let layout = pipeline.get_bind_group_layout(0);
+        let entries = [
+            (0, &samples_buf),
+            (1, &lights),
+            (2, &materials),
+            (3, &tiles_buf),
+            (4, &nodes_buf),
+            (5, &tris_buf),
+            (6, &result_buf),
+            (7, &counters_buf),
+            (8, &params_buf),
+        ];
+        let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("lumel bake"),
+            layout: &layout,
+            entries: &entries
+                .iter()
+                .map(|(i, buf)| wgpu::BindGroupEntry {
+                    binding: *i,
+                    resource: buf.as_entire_binding(),
+                })
+                .collect::<Vec<_>>(),
+        });
+
+        let mut irradiance = Vec::with_capacity(n);
+        let mut counters = Counters::default();
+        let mut chunk = (16 * 1024).min(cap);
+        let mut offset = 0usize;
+        while offset < n {
+            let count = chunk.min(n - offset);
+            let started = Instant::now();
+            self.queue.write_buffer(
+                &samples_buf,
+                0,
+                bytemuck::cast_slice(&input.samples[offset..offset + count]),
+            );
+            self.queue.write_buffer(&counters_buf, 0, &[0u8; 8]);
+            let params = Params {
+                ambient: input.ambient,
+                sample_offset: offset as u32,
+                sample_count: count as u32,
+                shadow_samples: input.shadow_samples,
+                adaptive_k: input.adaptive_k,
+                tile_count: (input.tiles.offsets.len() - 1) as u32,
+                scene_scale: input.scene_scale,
+                far: input.far,
+                _pad: [0; 2],
+            };
+            self.queue
+                .write_buffer(&params_buf, 0, bytemuck::bytes_of(&params));
+            let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("bake chunk"),
+            });
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("bake"),
+                    timestamp_writes: None,
+                });
+                pass.set_pipeline(&pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups((count as u32).div_ceil(WG), 1, 1);
+            }
+            let bytes = (count * 16) as u64;
+            enc.copy_buffer_to_buffer(&result_buf, 0, &readback, 0, bytes);
+            enc.copy_buffer_to_buffer(&counters_buf, 0, &readback, result_size, 8);
+            self.queue.submit([enc.finish()]);
+            let slice = readback.slice(..);
+            let (tx, rx) = std::sync::mpsc::channel();
+            slice.map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            dev.poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| anyhow!("GPU wait failed: {e}"))?;
+            self.check_lost()?;
+            rx.recv()
+                .map_err(|_| anyhow!("GPU readback was abandoned"))?
+                .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
+            {
+                let data = slice
+                    .get_mapped_range()
+                    .map_err(|e| anyhow!("GPU readback failed: {e:?}"))?;
+                let res: &[[f32; 4]] = bytemuck::cast_slice(&data[..bytes as usize]);
+                irradiance.extend(res.iter().map(|r| [r[0], r[1], r[2]]));
+                let c: &[u32] =
+                    bytemuck::cast_slice(&data[result_size as usize..result_size as usize + 8]);
+                counters.light_evaluations += c[0] as u64;
+                counters.shadow_rays += c[1] as u64;
+            }
+            readback.unmap();
+            offset += count;
+            progress(offset as u64, n as u64);
+            // Size the next chunk from the measured rate.
+            let dt = started.elapsed().as_secs_f64().max(1e-4);
+            let ideal = (count as f64 * TARGET_DISPATCH_S / dt) as usize;
+            chunk = (ideal.clamp(crate::plan::TILE, cap) / crate::plan::TILE) * crate::plan::TILE;
+        }
+        Ok(BakeOutput {
+            irradiance,
+            counters,
+        })
     }
 }
