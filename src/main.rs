@@ -2,6 +2,11 @@
 use clap::Parser;
 
 fn main() {
+    // Mesa's Vulkan drivers warn on every adapter query when XDG_RUNTIME_DIR is unset (CI, cron
+    // jobs); set it before any thread exists, while changing the environment is still sound.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir()) };
+    }
     let cli = lumel::cli::Cli::parse();
     std::process::exit(lumel::cli::run(cli));
 }

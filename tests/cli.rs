@@ -358,3 +358,67 @@ fn version_names_the_commit() {
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.starts_with("lumel ") && s.contains('('), "{s}");
 }
+
+/// `--keep-uvs` bakes into the asset's own TEXCOORD_1: the exported UVs are the source's.
+#[test]
+fn keep_uvs_bakes_into_the_assets_own_lightmap_uvs() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/scenes/mixed_lighting_bevy/MixedLightingExample.gltf");
+    if !src.exists() {
+        eprintln!("notice: {} absent; skipped", src.display());
+        return;
+    }
+    let d = tmpdir("keepuvs");
+    let out = d.join("out");
+    let o = bake(
+        &[
+            src.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--keep-uvs",
+        ],
+        &[],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let a = lumel::scene::load(&src).unwrap();
+    let b = lumel::scene::load(&out.join("MixedLightingExample.gltf")).unwrap();
+    assert_eq!(a.instances.len(), b.instances.len());
+    let pairs = |i: &lumel::scene::MeshInstance| {
+        let uv = i.uv1.as_ref().unwrap();
+        let mut v: Vec<[u32; 5]> = i
+            .triangles
+            .iter()
+            .flatten()
+            .map(|&k| {
+                let (p, t) = (i.positions[k as usize], uv[k as usize]);
+                [
+                    p.x.to_bits(),
+                    p.y.to_bits(),
+                    p.z.to_bits(),
+                    t.x.to_bits(),
+                    t.y.to_bits(),
+                ]
+            })
+            .collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    for (x, y) in a.instances.iter().zip(&b.instances) {
+        assert!(pairs(x) == pairs(y), "{}: lightmap UVs changed", x.name);
+    }
+    // A level without TEXCOORD_1 is an error naming the primitive.
+    let bare = d.join("bare.gltf");
+    lit_box_scene().write_gltf(&bare);
+    let o = bake(
+        &[
+            bare.to_str().unwrap(),
+            "-o",
+            d.join("out2").to_str().unwrap(),
+            "--keep-uvs",
+        ],
+        &[],
+    );
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--keep-uvs needs TEXCOORD_1"));
+}

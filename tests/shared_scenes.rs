@@ -1,0 +1,115 @@
+//! Every third-party scene in ../shared/scenes bakes (with a generated light rig where it has no
+//! lights) or fails with a clear message; the table of results and times is printed and written
+//! to target/shared-scenes.md. Skipped with a notice where ../shared is absent (a bare clone).
+
+mod common;
+use lumel::settings::BackendChoice;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn scenes(root: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let Ok(dirs) = std::fs::read_dir(root) else {
+        return out;
+    };
+    let mut dirs: Vec<_> = dirs
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    for d in dirs {
+        let mut files: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .collect();
+        files.sort();
+        out.extend(
+            files
+                .into_iter()
+                .filter(|f| matches!(f.extension().and_then(|e| e.to_str()), Some("gltf" | "glb"))),
+        );
+    }
+    out
+}
+
+#[test]
+fn every_shared_scene_bakes_or_fails_clearly() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
+    let list = scenes(&root);
+    if list.is_empty() {
+        eprintln!("notice: {} has no scenes; skipped", root.display());
+        return;
+    }
+    let out = common::tmpdir("shared");
+    let mut table = String::from(
+        "| scene | result | triangles | texels | shadow rays | time (s) |\n|---|---|---:|---:|---:|---:|\n",
+    );
+    let mut baked = 0;
+    for scene in &list {
+        let name = scene.strip_prefix(&root).unwrap().display().to_string();
+        let t = Instant::now();
+        // Size the atlas to the level: about 256 texels across its bounding box.
+        let loaded = lumel::scene::load(scene);
+        let (density, lights) = match &loaded {
+            Ok(s) => {
+                let c = (s.bounds_min + s.bounds_max) * 0.5;
+                let top = c + glam::Vec3::Y * (s.bounds_max.y - c.y) * 0.8;
+                let side = out.join(format!("{}.lights.json", name.replace('/', "_")));
+                let rig = json!({"ambient": [0.05, 0.05, 0.05], "lights": [
+                    {"type": "directional", "direction": [0.3, -1.0, 0.2], "intensity": 2.0},
+                    {"type": "point", "position": top.to_array(), "intensity": 10.0 * s.diagonal() * s.diagonal()}]});
+                std::fs::write(&side, rig.to_string()).unwrap();
+                (
+                    256.0 / s.diagonal(),
+                    if s.lights.is_empty() {
+                        Some(side)
+                    } else {
+                        None
+                    },
+                )
+            }
+            Err(_) => (16.0, None),
+        };
+        let mut j = common::job(scene, &out.join(name.replace('/', "_")));
+        j.overrides.texel_density = Some(density);
+        j.overrides.page_size = Some(512);
+        j.lights = lights;
+        j.backend = BackendChoice::Cpu;
+        let r = lumel::pipeline::run(&j);
+        let secs = t.elapsed().as_secs_f64();
+        match r {
+            Ok(rep) => {
+                baked += 1;
+                assert!(rep.stats.texels > 0, "{name}: baked no texels");
+                table += &format!(
+                    "| {name} | baked | {} | {} | {} | {secs:.1} |\n",
+                    rep.stats.triangles, rep.stats.texels, rep.stats.shadow_rays
+                );
+            }
+            Err(e) => {
+                let msg = format!("{e:#}");
+                assert!(
+                    msg.contains(&scene.file_name().unwrap().to_string_lossy().to_string()),
+                    "{name}: error does not name the file: {msg}"
+                );
+                table += &format!(
+                    "| {name} | error: {} | | | | {secs:.1} |\n",
+                    msg.replace('|', "/")
+                );
+            }
+        }
+    }
+    eprintln!("{table}");
+    let _ = std::fs::write(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("target/shared-scenes.md"),
+        &table,
+    );
+    assert!(
+        baked >= list.len() - 1,
+        "only {baked} of {} scenes baked:\n{table}",
+        list.len()
+    );
+}
