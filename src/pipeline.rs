@@ -241,24 +241,35 @@ pub fn run(job: &Job) -> Result<Report> {
     let mut p = prepare(job)?;
     let baked = bake_prepared(&mut p, job.backend, job.progress)?;
     let mut t = Instant::now();
-    let report = write_outputs(job, &mut p, &baked)?;
-    let mut report = report;
+    let (mut report, mut st) = write_outputs(job, &mut p, &baked)?;
+    // The report is staged last so it can carry the write and total timings; it is committed
+    // with the pages and the level, all or nothing.
     report.timings_s.insert("write".into(), lap(&mut t));
     report
         .timings_s
         .insert("total".into(), total.elapsed().as_secs_f64());
-    // The report is rewritten with the final timings (the only file written after the commit;
-    // itself written atomically).
-    let path = job
-        .out_dir
-        .join(format!("{}.bake.json", stem_of(&job.input)));
-    let mut st = Staging::new();
-    st.write(&path, &serde_json::to_vec_pretty(&report)?)?;
+    let dir = &job.out_dir;
+    let stem = stem_of(&job.input);
+    st.write(
+        &dir.join(format!("{stem}.bake.json")),
+        &serde_json::to_vec_pretty(&report)?,
+    )?;
     st.commit()?;
+    // Pages left over from an earlier bake with more pages would be mistaken for this one's.
+    for i in baked.pages.len().. {
+        let stale = dir.join(format!("{stem}_lm{i}.exr"));
+        if !stale.exists() {
+            break;
+        }
+        let _ = std::fs::remove_file(&stale);
+        let _ = std::fs::remove_file(dir.join(format!("{stem}_lm{i}.png")));
+    }
     Ok(report)
 }
 
-fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<Report> {
+/// Stage every output but the report; returns the report (without write timings) and the
+/// uncommitted staging.
+fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, Staging)> {
     let dir = &job.out_dir;
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create output folder {}", dir.display()))?;
@@ -344,19 +355,5 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<Report> {
             o
         },
     };
-    st.write(
-        &dir.join(format!("{stem}.bake.json")),
-        &serde_json::to_vec_pretty(&report)?,
-    )?;
-    st.commit()?;
-    // Pages left over from an earlier bake with more pages would be mistaken for this one's.
-    for i in baked.pages.len().. {
-        let stale = dir.join(format!("{stem}_lm{i}.exr"));
-        if !stale.exists() {
-            break;
-        }
-        let _ = std::fs::remove_file(&stale);
-        let _ = std::fs::remove_file(dir.join(format!("{stem}_lm{i}.png")));
-    }
-    Ok(report)
+    Ok((report, st))
 }

@@ -24,9 +24,7 @@ fn point_light_physical_falloff_is_inverse_square_cosine() {
     let mut worst = 0.0f32;
     for (t, v) in r.texels.iter().zip(&r.values) {
         let p = Vec3::from(sample_of(&r, t).position);
-        let dv = lp - p;
-        let d2 = dv.length_squared();
-        let e = i * (dv.y / d2.sqrt()) / d2;
+        let e = point_over_plane(i, lp, p);
         worst = worst
             .max(rel(v[0], e))
             .max(rel(v[1], 0.5 * e))
@@ -191,9 +189,7 @@ fn box_on_floor_umbra_is_exact_geometry() {
         // Shrink/grow the box slightly: only unambiguous texels are judged.
         let shadow_in = segment_hits_box(p, lp, lo + 0.01, hi - 0.01);
         let shadow_out = segment_hits_box(p, lp, lo - 0.01, hi + 0.01);
-        let dv = lp - p;
-        let d2 = dv.length_squared();
-        let e = 20.0 * (dv.y / d2.sqrt()) / d2;
+        let e = point_over_plane(20.0, lp, p);
         if shadow_in {
             dark += 1;
             if v[0] != 0.0 {
@@ -238,9 +234,7 @@ fn mirrored_instance_is_lit_like_its_mirror_image() {
             "normal {:?} at {p}",
             sm.normal
         );
-        let dv = lp - p;
-        let d2 = dv.length_squared();
-        let e = 4.0 * (dv.y / d2.sqrt()) / d2;
+        let e = point_over_plane(4.0, lp, p);
         assert!(rel(v[0], e) < 1e-4);
         let side = if p.x < 0.0 { &mut left } else { &mut right };
         side.0 += v[0] as f64;
@@ -276,9 +270,10 @@ fn strip_and_fan_primitives() {
         );
         for (t, v) in r.texels.iter().zip(&r.values) {
             let p = Vec3::from(sample_of(&r, t).position);
-            let dv = lp - p;
-            let d2 = dv.length_squared();
-            assert!(rel(v[0], (dv.y / d2.sqrt()) / d2) < 1e-4, "mode {mode}");
+            assert!(
+                rel(v[0], point_over_plane(1.0, lp, p)) < 1e-4,
+                "mode {mode}"
+            );
         }
     }
 }

@@ -139,9 +139,7 @@ fn gpu_matches_cpu_on_the_analytic_scenes() {
     let (_, gpu) = compare(&p, 1);
     for (t, v) in gpu.texels.iter().zip(&gpu.values) {
         let q = Vec3::from(sample_of(&gpu, t).position);
-        let dv = lp - q;
-        let d2 = dv.length_squared();
-        assert!(rel(v[0], 10.0 * (dv.y / d2.sqrt()) / d2) < 1e-4);
+        assert!(rel(v[0], point_over_plane(10.0, lp, q)) < 1e-4);
     }
     // Phong polynomial + ambient + materials; spot; directional.
     let mut s = SceneBuilder::default();

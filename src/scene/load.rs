@@ -55,20 +55,18 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
     // not geometry): a strict loader would refuse truck_town for EXT_texture_webp.
     let root = gltf.document.as_json();
     let mut errors = Vec::new();
-    let mut texture_problems = Vec::new();
     root.validate(root, gltf::json::Path::new, &mut |p, e| {
         let p = p().to_string();
         // Texture and image references only matter to shading: a broken one (EXT_texture_webp
         // moves `source` into its extension) is a warning, not a reason to refuse the level.
         if p.starts_with("textures") || p.starts_with("images") {
-            texture_problems.push(format!("{p}: {e}"));
+            warnings.push(format!(
+                "{p}: {e} (textures are not needed for baking; ignored)"
+            ));
         } else if !p.starts_with("extensionsRequired") {
             errors.push(format!("{p}: {e}"));
         }
     });
-    for t in texture_problems {
-        warnings.push(format!("{t} (textures are not needed for baking; ignored)"));
-    }
     if !errors.is_empty() {
         let n = errors.len();
         errors.truncate(5);

@@ -154,7 +154,7 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
     let placed: usize = out.iter().map(|i| i.triangles.len()).sum();
     if placed == 0 && unpacked > 0 {
         bail!(
-            "xatlas placed none of the {unpacked} triangles in the atlas (a known failure on very large meshes; try a lower --texel-density or a larger --page-size)"
+            "xatlas placed none of the {unpacked} triangles in the atlas (try a lower --texel-density or a larger --page-size)"
         );
     }
     if unpacked > 0 {

@@ -334,6 +334,14 @@ pub fn sample_of<'a>(r: &'a Result_, t: &Texel) -> &'a Sample {
     &r.samples[t.first as usize]
 }
 
+/// The reference for a point light of intensity `i` at `light` over a +Y-facing plane, physical
+/// falloff: E = I·cosθ/d² (DESIGN.md, "References for tests").
+pub fn point_over_plane(i: f32, light: Vec3, p: Vec3) -> f32 {
+    let dv = light - p;
+    let d2 = dv.length_squared();
+    i * (dv.y / d2.sqrt()) / d2
+}
+
 pub fn rel(a: f32, b: f32) -> f32 {
     if a == b {
         0.0
