@@ -36,8 +36,8 @@ struct Params {
     tile_count: u32,
     scene_scale: f32,
     far: f32,
+    space: f32,
     _pad0: u32,
-    _pad1: u32,
 }
 
 @group(0) @binding(0) var<storage, read> samples: array<Sample>;

@@ -51,6 +51,64 @@ fn spot_cone(light: LightData, to_light: vec3f) -> f32 {
     return a * a;
 }
 
+// ---- Portable transcendentals (lights.rs: atan_p, acos_p, sin_cos_turns) ----
+
+const TAN_PI_12: f32 = 0.2679492;
+const SQRT_3: f32 = 1.7320508;
+
+fn atan_p(x: f32) -> f32 {
+    let ax = abs(x);
+    let inv = ax > 1.0;
+    var z = ax;
+    if inv { z = 1.0 / ax; }
+    let red = z > TAN_PI_12;
+    var w = z;
+    if red { w = (z * SQRT_3 - 1.0) / (z + SQRT_3); }
+    let w2 = w * w;
+    let poly = 1.0
+        + w2 * (-1.0 / 3.0
+            + w2 * (1.0 / 5.0
+                + w2 * (-1.0 / 7.0 + w2 * (1.0 / 9.0 + w2 * (-1.0 / 11.0 + w2 * (1.0 / 13.0))))));
+    var r = w * poly;
+    if red { r += PI / 6.0; }
+    if inv { r = PI / 2.0 - r; }
+    if x < 0.0 { return -r; }
+    return r;
+}
+
+fn acos_p(y_in: f32) -> f32 {
+    let y = clamp(y_in, -1.0, 1.0);
+    if y <= -1.0 { return PI; }
+    return 2.0 * atan_p(sqrt(1.0 - y) / sqrt(1.0 + y));
+}
+
+fn sin_cos_turns(u: f32) -> vec2f {
+    let q4 = u * 4.0;
+    let q = floor(q4);
+    let a = (q4 - q) * (PI / 2.0);
+    let a2 = a * a;
+    let s = a
+        * (1.0
+            + a2 * (-1.0 / 6.0
+                + a2 * (1.0 / 120.0
+                    + a2 * (-1.0 / 5040.0
+                        + a2 * (1.0 / 362880.0
+                            + a2 * (-1.0 / 39916800.0 + a2 * (1.0 / 6227020800.0)))))));
+    let c = 1.0
+        + a2 * (-0.5
+            + a2 * (1.0 / 24.0
+                + a2 * (-1.0 / 720.0
+                    + a2 * (1.0 / 40320.0
+                        + a2 * (-1.0 / 3628800.0
+                            + a2 * (1.0 / 479001600.0 + a2 * (-1.0 / 87178291200.0)))))));
+    switch (i32(q) & 3) {
+        case 0: { return vec2f(s, c); }
+        case 1: { return vec2f(c, -s); }
+        case 2: { return vec2f(-s, -c); }
+        default: { return vec2f(-c, s); }
+    }
+}
+
 fn sphere_form_factor(cos_theta: f32, sin2_sigma: f32) -> f32 {
     if cos_theta * cos_theta > sin2_sigma {
         return PI * sin2_sigma * max(cos_theta, 0.0);
@@ -59,8 +117,8 @@ fn sphere_form_factor(cos_theta: f32, sin2_sigma: f32) -> f32 {
     let x = sqrt(max(1.0 / sin2_sigma - 1.0, 0.0));
     let y = clamp(-x * cos_theta / max(sin_theta, 1e-7), -1.0, 1.0);
     let sin_theta_sqrt_y = sin_theta * sqrt(max(1.0 - y * y, 0.0));
-    let v = (cos_theta * acos(y) - x * sin_theta_sqrt_y) * sin2_sigma
-        + atan(sin_theta_sqrt_y / max(x, 1e-7));
+    let v = (cos_theta * acos_p(y) - x * sin_theta_sqrt_y) * sin2_sigma
+        + atan_p(sin_theta_sqrt_y / max(x, 1e-7));
     return max(v, 0.0);
 }
 
@@ -133,19 +191,36 @@ struct SphereSample {
     dist: f32,
 }
 
+fn stratum(j: u32, count: u32) -> u32 {
+    if count <= 2u { return j; }
+    var stride = max(u32(f32(count) * 0.618034), 1u);
+    loop {
+        var a = stride;
+        var b = count;
+        while b != 0u {
+            let t = a % b;
+            a = b;
+            b = t;
+        }
+        if a == 1u { break; }
+        stride += 1u;
+    }
+    return (j * stride) % count;
+}
+
 fn sphere_sample(to_light: vec3f, d: f32, radius: f32, j: u32, count: u32, seed: u32) -> SphereSample {
     let dc = max(d, radius * 1.0001);
     let sin2 = (radius * radius) / (dc * dc);
     let cos_max = sqrt(max(1.0 - sin2, 0.0));
     let h1 = pcg_hash(seed ^ (j * 0x9E3779B9u));
     let h2 = pcg_hash(h1);
-    let u1 = (f32(j) + hash_to_unit(h1)) / f32(count);
+    let u1 = (f32(stratum(j, count)) + hash_to_unit(h1)) / f32(count);
     let u2 = hash_to_unit(h2);
     let cos_t = 1.0 - u1 * (1.0 - cos_max);
     let sin_t = sqrt(max(1.0 - cos_t * cos_t, 0.0));
-    let phi = 2.0 * PI * u2;
+    let sc = sin_cos_turns(u2);
     let tb = orthonormal_basis(to_light);
-    let w = normalize(tb[0] * (cos(phi) * sin_t) + tb[1] * (sin(phi) * sin_t) + to_light * cos_t);
+    let w = normalize(tb[0] * (sc.y * sin_t) + tb[1] * (sc.x * sin_t) + to_light * cos_t);
     let disc = max(radius * radius - dc * dc * (1.0 - cos_t * cos_t), 0.0);
     return SphereSample(w, max(dc * cos_t - sqrt(disc), 0.0));
 }

@@ -116,7 +116,10 @@ fn hits_aabb(n: Bvh2Node, o: vec3f, inv: vec3f, tmax: f32) -> bool {
 }
 
 // Is anything in (0, tmax) along dir from origin? Any hit ends the walk.
-fn occluded(origin: vec3f, dir: vec3f, tmax: f32) -> bool {
+// World units in; the walk runs in occlusion space (Occluders::occluded: exact power-of-two scale).
+fn occluded(origin_world: vec3f, dir: vec3f, tmax_world: f32) -> bool {
+    let origin = origin_world * params.space;
+    let tmax = tmax_world * params.space;
     let r = watertight_ray(origin, dir, tmax);
     let inv = vec3f(safe_inverse(dir.x), safe_inverse(dir.y), safe_inverse(dir.z));
     var stack: array<u32, STACK_SIZE>;

@@ -3,7 +3,7 @@
 
 use crate::cli::InspectArgs;
 use crate::pipeline::{self, Job};
-use crate::settings::{BackendChoice, Overrides};
+use crate::settings::BackendChoice;
 use anyhow::Result;
 use serde_json::json;
 
@@ -11,12 +11,9 @@ pub fn run(args: &InspectArgs) -> Result<()> {
     let job = Job {
         input: args.scene.clone(),
         out_dir: std::env::temp_dir(),
-        quality: args.quality,
-        overrides: Overrides {
-            texel_density: args.texel_density,
-            ..Default::default()
-        },
-        lights: args.lights.clone(),
+        quality: args.settings.quality.unwrap_or_default(),
+        overrides: args.settings.overrides(),
+        lights: args.settings.lights.clone(),
         backend: BackendChoice::Cpu,
         png: false,
         progress: false,

@@ -2,15 +2,18 @@
 //! scene → unwrap → raster (texel samples) → plan → bake (CPU or GPU) → post → output.
 //! See ARCHITECTURE.md for the codemap.
 
+pub mod accuracy;
 pub mod bake;
 pub mod bvh;
 pub mod cli;
+pub mod config;
 pub mod inspect;
 pub mod lights;
 pub mod output;
 pub mod pipeline;
 pub mod plan;
 pub mod post;
+pub mod preview;
 pub mod raster;
 pub mod scene;
 pub mod settings;

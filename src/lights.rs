@@ -176,6 +176,84 @@ pub fn spot_cone(light: &LightData, to_light: Vec3) -> f32 {
     a * a
 }
 
+// ---- Portable transcendentals ---------------------------------------------------------------
+// Written in +, −, ×, ÷ and √ only, mirrored in `shaders/lighting.wgsl`, so both backends compute
+// the same values. WGSL's built-in atan/acos promise 4096 ULP and sin/cos only 2⁻¹¹ absolute
+// (WGSL spec, "Floating Point Accuracy"); the horizon-clipped sphere term below cancels ~40× at
+// a light in the receiver's plane, which turned that slack into 3e-4 CPU/GPU differences.
+
+const TAN_PI_12: f32 = 0.267_949_2;
+const SQRT_3: f32 = 1.732_050_8;
+
+/// atan(x), |error| < 1e-7 rad: reduced to |w| ≤ tan(π/12) (atan x = π/2 − atan(1/x),
+/// atan z = π/6 + atan((√3 z − 1)/(z + √3))), then its Taylor series to w¹³.
+#[inline]
+pub fn atan_p(x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, FRAC_PI_6};
+    let ax = x.abs();
+    let inv = ax > 1.0;
+    let z = if inv { 1.0 / ax } else { ax };
+    let red = z > TAN_PI_12;
+    let w = if red {
+        (z * SQRT_3 - 1.0) / (z + SQRT_3)
+    } else {
+        z
+    };
+    let w2 = w * w;
+    let poly = 1.0
+        + w2 * (-1.0 / 3.0
+            + w2 * (1.0 / 5.0
+                + w2 * (-1.0 / 7.0 + w2 * (1.0 / 9.0 + w2 * (-1.0 / 11.0 + w2 * (1.0 / 13.0))))));
+    let mut r = w * poly;
+    if red {
+        r += FRAC_PI_6;
+    }
+    if inv {
+        r = FRAC_PI_2 - r;
+    }
+    if x < 0.0 { -r } else { r }
+}
+
+/// acos(y) for y in [−1, 1] as 2·atan(√(1−y)/√(1+y)).
+#[inline]
+pub fn acos_p(y: f32) -> f32 {
+    let y = y.clamp(-1.0, 1.0);
+    if y <= -1.0 {
+        return std::f32::consts::PI;
+    }
+    2.0 * atan_p((1.0 - y).sqrt() / (1.0 + y).sqrt())
+}
+
+/// (sin, cos) of 2π·u for u in [0, 1): exact quadrant from 4u, then Taylor series on [0, π/2)
+/// to a¹³ / a¹⁴ (|error| < 1e-9 before rounding).
+#[inline]
+pub fn sin_cos_turns(u: f32) -> (f32, f32) {
+    let q4 = u * 4.0;
+    let q = q4.floor();
+    let a = (q4 - q) * std::f32::consts::FRAC_PI_2;
+    let a2 = a * a;
+    let s = a
+        * (1.0
+            + a2 * (-1.0 / 6.0
+                + a2 * (1.0 / 120.0
+                    + a2 * (-1.0 / 5040.0
+                        + a2 * (1.0 / 362_880.0
+                            + a2 * (-1.0 / 39_916_800.0 + a2 * (1.0 / 6_227_020_800.0)))))));
+    let c = 1.0
+        + a2 * (-0.5
+            + a2 * (1.0 / 24.0
+                + a2 * (-1.0 / 720.0
+                    + a2 * (1.0 / 40_320.0
+                        + a2 * (-1.0 / 3_628_800.0
+                            + a2 * (1.0 / 479_001_600.0 + a2 * (-1.0 / 87_178_291_200.0)))))));
+    match (q as i32) & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
+}
+
 /// ∫ max(N·ω, 0) dω over a sphere of angular radius σ whose centre is at angle θ from N
 /// (Snyder 1996; the form of Lagarde & de Rousiers, "Moving Frostbite to PBR", 2014).
 /// Exactly π·sin²σ·cosθ while the sphere is wholly above the horizon.
@@ -189,8 +267,8 @@ pub fn sphere_form_factor(cos_theta: f32, sin2_sigma: f32) -> f32 {
     let x = (1.0 / sin2_sigma - 1.0).max(0.0).sqrt();
     let y = (-x * cos_theta / sin_theta.max(1e-7)).clamp(-1.0, 1.0);
     let sin_theta_sqrt_y = sin_theta * (1.0 - y * y).max(0.0).sqrt();
-    let v = (cos_theta * y.acos() - x * sin_theta_sqrt_y) * sin2_sigma
-        + (sin_theta_sqrt_y / x.max(1e-7)).atan();
+    let v = (cos_theta * acos_p(y) - x * sin_theta_sqrt_y) * sin2_sigma
+        + atan_p(sin_theta_sqrt_y / x.max(1e-7));
     v.max(0.0)
 }
 
@@ -274,6 +352,28 @@ pub fn orthonormal_basis(n: Vec3) -> (Vec3, Vec3) {
     )
 }
 
+/// The stratum ray `j` of `count` samples: j·stride mod count, with a stride near count/φ and
+/// coprime to it. Every stratum once, but consecutive rays far apart across the light — so the
+/// first k rays that adaptive sampling looks at span the whole disc, not its centre.
+#[inline]
+pub fn stratum(j: u32, count: u32) -> u32 {
+    if count <= 2 {
+        return j;
+    }
+    let mut stride = ((count as f32 * 0.618_034) as u32).max(1);
+    loop {
+        let (mut a, mut b) = (stride, count);
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        if a == 1 {
+            break;
+        }
+        stride += 1;
+    }
+    (j * stride) % count
+}
+
 /// Shadow-ray direction `j` of `count` towards a sphere light seen at `to_light`, distance `d`:
 /// uniform in the cone the sphere subtends, stratified in cos θ, rotated per sample by `seed`.
 /// Returns the direction and the distance to the sphere's surface along it.
@@ -291,13 +391,13 @@ pub fn sphere_sample(
     let cos_max = (1.0 - sin2).max(0.0).sqrt();
     let h1 = pcg_hash(seed ^ j.wrapping_mul(0x9E37_79B9));
     let h2 = pcg_hash(h1);
-    let u1 = (j as f32 + hash_to_unit(h1)) / count as f32;
+    let u1 = (stratum(j, count) as f32 + hash_to_unit(h1)) / count as f32;
     let u2 = hash_to_unit(h2);
     let cos_t = 1.0 - u1 * (1.0 - cos_max);
     let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
-    let phi = 2.0 * std::f32::consts::PI * u2;
+    let (sin_phi, cos_phi) = sin_cos_turns(u2);
     let (t, b) = orthonormal_basis(to_light);
-    let w = (t * (phi.cos() * sin_t) + b * (phi.sin() * sin_t) + to_light * cos_t).normalize();
+    let w = (t * (cos_phi * sin_t) + b * (sin_phi * sin_t) + to_light * cos_t).normalize();
     let disc = (radius * radius - dc * dc * (1.0 - cos_t * cos_t)).max(0.0);
     (w, (dc * cos_t - disc.sqrt()).max(0.0))
 }
@@ -416,5 +516,40 @@ mod lights_test {
             assert!(w.dot(l) >= cos_max - 1e-5);
             assert!((2.5 - 1e-4..=3.0).contains(&t));
         }
+    }
+
+    #[test]
+    fn portable_transcendentals_match_libm() {
+        let mut worst = [0.0f64; 4];
+        for i in 0..=20_000 {
+            let x = (i as f32 - 10_000.0) / 500.0; // [-20, 20]
+            worst[0] = worst[0].max((atan_p(x) as f64 - (x as f64).atan()).abs());
+            let y = (i as f32 - 10_000.0) / 10_000.0; // [-1, 1]
+            worst[1] = worst[1].max((acos_p(y) as f64 - (y as f64).acos()).abs());
+            let u = i as f32 / 20_001.0; // [0, 1)
+            let (s, c) = sin_cos_turns(u);
+            let phi = std::f64::consts::TAU * u as f64;
+            worst[2] = worst[2].max((s as f64 - phi.sin()).abs());
+            worst[3] = worst[3].max((c as f64 - phi.cos()).abs());
+        }
+        assert!(worst.iter().all(|&w| w < 1e-6), "{worst:?}");
+        assert_eq!(acos_p(-1.0), std::f32::consts::PI);
+        assert_eq!(acos_p(1.0), 0.0);
+    }
+
+    #[test]
+    fn strata_are_a_permutation_spread_from_the_start() {
+        for count in 1..200u32 {
+            let mut seen = vec![false; count as usize];
+            for j in 0..count {
+                let s = stratum(j, count) as usize;
+                assert!(!seen[s], "count {count}: stratum {s} twice");
+                seen[s] = true;
+            }
+        }
+        // The first 4 of 128 rays cover more than half the radial range.
+        let first: Vec<u32> = (0..4).map(|j| stratum(j, 128)).collect();
+        let span = first.iter().max().unwrap() - first.iter().min().unwrap();
+        assert!(span > 64, "{first:?}");
     }
 }

@@ -37,6 +37,39 @@ pub struct Prepared {
     pub plan: EffectPlan,
     pub input_sha256: String,
     pub timings: BTreeMap<String, f64>,
+    /// Keep each sample's place on its mesh (`Samples::origins`; `lumel accuracy` needs it).
+    pub trace_samples: bool,
+    /// Everything the outputs depend on, hashed (the report records it; `--check` compares it).
+    pub bake_key: String,
+    pub unwrap_key: String,
+    /// The atlas came from `STEM.unwrap.bin` rather than xatlas.
+    pub unwrap_cached: bool,
+}
+
+/// Hash of everything a bake's outputs depend on: lumel's version, the level file and its
+/// buffers, the lights sidecar, the effective settings and the output options.
+pub fn bake_key(job: &Job, scene: &Scene, settings: &Settings, input_sha: &str) -> Result<String> {
+    use sha2::Digest;
+    let mut h = sha2::Sha256::new();
+    h.update(crate::VERSION.as_bytes());
+    h.update(input_sha.as_bytes());
+    for b in &scene.source.buffers {
+        h.update((b.len() as u64).to_le_bytes());
+        h.update(b);
+    }
+    if let Some(l) = &job.lights {
+        let bytes = std::fs::read(l).with_context(|| format!("{}: cannot read", l.display()))?;
+        h.update(b"lights");
+        h.update(&bytes);
+    }
+    h.update(serde_json::to_vec(settings)?);
+    h.update([job.png as u8]);
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+fn unwrap_cache_path(job: &Job) -> PathBuf {
+    job.out_dir
+        .join(format!("{}.unwrap.bin", stem_of(&job.input)))
 }
 
 fn lap(t: &mut Instant) -> f64 {
@@ -54,29 +87,88 @@ pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
     if let Some(l) = &job.lights {
         scene::sidecar::apply(&mut scene, l)?;
     }
-    let settings = Settings::resolve(job.quality, &job.overrides, scene.texel_density);
+    let mut settings = Settings::resolve(job.quality, &job.overrides, scene.texel_density);
+    if job.overrides.texel_density.is_none() && scene.texel_density.is_none() {
+        fit_density(&mut scene, &mut settings);
+    }
     Ok((scene, settings, sha))
+}
+
+/// Texels a level gets at least, and at most, when nobody chose its texel density.
+const AUTO_MIN_PAGES: f64 = 0.25;
+const AUTO_MAX_PAGES: f64 = 64.0;
+
+/// The presets' densities are texels per metre, right for levels in metres. A 7 mm CAD part
+/// would get under one texel (xatlas then places nothing), a 50 km terrain thousands of pages:
+/// without an explicit density, keep the level between a quarter page and 64 pages of texels,
+/// and say so.
+fn fit_density(scene: &mut Scene, settings: &mut Settings) {
+    let d = settings.texel_density;
+    let area = scene.baked_area(d);
+    if !(area.is_finite() && area > 0.0) {
+        return;
+    }
+    let page = (settings.page_size as f64).powi(2);
+    let texels = area * (d as f64).powi(2);
+    let target = if texels < AUTO_MIN_PAGES * page {
+        AUTO_MIN_PAGES * page
+    } else if texels > AUTO_MAX_PAGES * page {
+        AUTO_MAX_PAGES * page
+    } else {
+        return;
+    };
+    let fitted = (target / area).sqrt() as f32;
+    scene.warnings.push(format!(
+        "{} m² of baked surface would get {texels:.0} texels at the preset's {d} texels/m; \
+         texel density set to {fitted:.4} texels/m ({target:.0} texels). Set --texel-density \
+         to choose",
+        area as f32
+    ));
+    settings.texel_density = fitted;
 }
 
 pub fn prepare(job: &Job) -> Result<Prepared> {
     let mut timings = BTreeMap::new();
     let mut t = Instant::now();
     let (mut scene, settings, sha) = load_scene(job)?;
+    let bake_key = bake_key(job, &scene, &settings, &sha)?;
     timings.insert("load".into(), lap(&mut t));
-    let mut warnings = std::mem::take(&mut scene.warnings);
-    let atlas = unwrap::unwrap(
-        &scene,
-        &unwrap::UnwrapOptions {
-            texel_density: settings.texel_density,
-            page_size: settings.page_size,
-            padding: settings.padding,
-            keep_uvs: settings.keep_uvs,
-        },
-        &mut warnings,
-    )
-    .map_err(|e| anyhow!("{}: unwrap: {e:#}", job.input.display()))?;
-    scene.warnings = warnings;
+    let opts = unwrap::UnwrapOptions {
+        texel_density: settings.texel_density,
+        page_size: settings.page_size,
+        padding: settings.padding,
+        keep_uvs: settings.keep_uvs,
+    };
+    let unwrap_key = unwrap::cache::key(&scene, &opts);
+    let cached = std::fs::read(unwrap_cache_path(job))
+        .ok()
+        .and_then(|b| unwrap::cache::decode(&b, &unwrap_key, &scene));
+    let unwrap_cached = cached.is_some();
+    let atlas = match cached {
+        Some(a) => a,
+        None => {
+            let mut warnings = std::mem::take(&mut scene.warnings);
+            let a = unwrap::unwrap(&scene, &opts, &mut warnings)
+                .map_err(|e| anyhow!("{}: unwrap: {e:#}", job.input.display()))?;
+            scene.warnings = warnings;
+            a
+        }
+    };
     timings.insert("unwrap".into(), lap(&mut t));
+    log::info!(
+        "{}: loaded {} triangles, {} lights; unwrap {:.2} s → {} pages{} at {} texels/m",
+        job.input.display(),
+        scene.triangle_count(),
+        scene.lights.len(),
+        timings["unwrap"],
+        atlas.pages,
+        if unwrap_cached {
+            " (from the unwrap cache)"
+        } else {
+            ""
+        },
+        settings.texel_density
+    );
     let plan = plan::plan(&scene);
     timings.insert("plan".into(), lap(&mut t));
     Ok(Prepared {
@@ -86,6 +178,10 @@ pub fn prepare(job: &Job) -> Result<Prepared> {
         plan,
         input_sha256: sha,
         timings,
+        trace_samples: false,
+        bake_key,
+        unwrap_key,
+        unwrap_cached,
     })
 }
 
@@ -134,10 +230,22 @@ pub struct Baked {
     pub adapter: String,
 }
 
-/// bvh → raster → bake → post.
+/// bvh → raster → bake → post, on the backend `choice` names (`auto` re-bakes on the CPU when
+/// the GPU fails).
 pub fn bake_prepared(p: &mut Prepared, choice: BackendChoice, progress: bool) -> Result<Baked> {
+    let backend = choose_backend(choice, &mut p.scene.warnings)?;
+    bake_prepared_on(p, backend, choice == BackendChoice::Auto, progress)
+}
+
+/// bvh → raster → bake → post on `backend`; with `cpu_fallback`, a failed GPU bake becomes a
+/// warning and a CPU re-bake.
+pub fn bake_prepared_on(
+    p: &mut Prepared,
+    mut backend: Box<dyn Backend>,
+    cpu_fallback: bool,
+    progress: bool,
+) -> Result<Baked> {
     let mut t = Instant::now();
-    let mut backend = choose_backend(choice, &mut p.scene.warnings)?;
     let occluder_tris = plan::occluder_triangles(&p.scene);
     let needs_bvh = p.plan.variant.shadows;
     let occluders = Occluders::build(
@@ -146,7 +254,11 @@ pub fn bake_prepared(p: &mut Prepared, choice: BackendChoice, progress: bool) ->
         p.settings.bvh_quality,
     );
     p.timings.insert("bvh".into(), lap(&mut t));
-    let samples = raster::rasterize(&p.scene, &p.atlas, p.settings.samples);
+    let samples = if p.trace_samples {
+        raster::rasterize_traced(&p.scene, &p.atlas, p.settings.samples)
+    } else {
+        raster::rasterize(&p.scene, &p.atlas, p.settings.samples)
+    };
     let tiles = plan::light_tiles(&samples.samples, &p.plan.light_data, p.settings.cull_lights);
     p.timings.insert("raster".into(), lap(&mut t));
 
@@ -172,7 +284,7 @@ pub fn bake_prepared(p: &mut Prepared, choice: BackendChoice, progress: bool) ->
         }
     };
     let mut result = backend.bake(&input, &report);
-    if result.is_err() && choice == BackendChoice::Auto && backend.name() == "gpu" {
+    if result.is_err() && cpu_fallback && backend.name() == "gpu" {
         let e = result.err().unwrap();
         p.scene
             .warnings
@@ -205,6 +317,18 @@ pub fn bake_prepared(p: &mut Prepared, choice: BackendChoice, progress: bool) ->
         crate::post::dilate(page, p.settings.padding + 2);
     }
     p.timings.insert("post".into(), lap(&mut t));
+    log::info!(
+        "bake on {} ({}): {} samples, {} light evaluations, {} shadow rays; bvh {:.2} s, raster {:.2} s, bake {:.2} s, post {:.2} s",
+        backend.name(),
+        backend.adapter(),
+        samples.samples.len(),
+        out.counters.light_evaluations,
+        out.counters.shadow_rays,
+        p.timings["bvh"],
+        p.timings["raster"],
+        p.timings["bake"],
+        p.timings["post"]
+    );
     Ok(Baked {
         samples,
         texel_values,
@@ -250,6 +374,13 @@ pub fn run(job: &Job) -> Result<Report> {
         .insert("total".into(), total.elapsed().as_secs_f64());
     let dir = &job.out_dir;
     let stem = stem_of(&job.input);
+    report.output_sha256 = st.hashes()?;
+    if !p.unwrap_cached {
+        st.write(
+            &unwrap_cache_path(job),
+            &unwrap::cache::encode(&p.atlas, &p.unwrap_key),
+        )?;
+    }
     st.write(
         &dir.join(format!("{stem}.bake.json")),
         &serde_json::to_vec_pretty(&report)?,
@@ -349,6 +480,9 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
         },
         timings_s: p.timings.clone(),
         warnings: p.scene.warnings.clone(),
+        bake_key: p.bake_key.clone(),
+        unwrap_cached: p.unwrap_cached,
+        output_sha256: BTreeMap::new(),
         outputs: {
             let mut o = outputs.clone();
             o.push(format!("{stem}.bake.json"));
@@ -356,4 +490,51 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
         },
     };
     Ok((report, st))
+}
+
+/// Whether a level's outputs are up to date.
+#[derive(Debug)]
+pub enum Status {
+    /// The report's key matches and every output is there, unmodified: its report.
+    Fresh(serde_json::Value),
+    /// Outputs exist but would change (or were modified): why.
+    Stale(String),
+    /// No report.
+    Missing,
+}
+
+/// Compare the outputs in `job.out_dir` with what a bake of `job` would write, without baking.
+pub fn status(job: &Job) -> Result<Status> {
+    let (scene, settings, sha) = load_scene(job)?;
+    let key = bake_key(job, &scene, &settings, &sha)?;
+    let stem = stem_of(&job.input);
+    let path = job.out_dir.join(format!("{stem}.bake.json"));
+    let Ok(bytes) = std::fs::read(&path) else {
+        return Ok(Status::Missing);
+    };
+    let Ok(report) = serde_json::from_slice::<serde_json::Value>(&bytes) else {
+        return Ok(Status::Stale(format!(
+            "{} is not a bake report",
+            path.display()
+        )));
+    };
+    if report["bake_key"].as_str() != Some(key.as_str()) {
+        return Ok(Status::Stale(
+            "the level, its lights, the settings or lumel's version changed".into(),
+        ));
+    }
+    let Some(files) = report["output_sha256"].as_object() else {
+        return Ok(Status::Stale("the report lists no output hashes".into()));
+    };
+    for (name, want) in files {
+        let f = job.out_dir.join(name);
+        match std::fs::read(&f) {
+            Err(_) => return Ok(Status::Stale(format!("{} is missing", f.display()))),
+            Ok(b) if Some(sha256_hex(&b).as_str()) != want.as_str() => {
+                return Ok(Status::Stale(format!("{} was modified", f.display())));
+            }
+            Ok(_) => {}
+        }
+    }
+    Ok(Status::Fresh(report))
 }

@@ -8,6 +8,7 @@ use crate::lights::{self, Falloff, LightData, LightKind};
 use crate::raster::Sample;
 use crate::scene::Scene;
 use glam::Vec3;
+use obvhs::{BvhBuildParams, aabb::Aabb};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -72,18 +73,50 @@ pub fn occluder_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
         .collect()
 }
 
-/// Receiving triangles (baked instances).
-fn receiver_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
-    scene
-        .instances
-        .iter()
-        .filter(|i| i.bake)
-        .flat_map(|i| {
-            i.triangles
-                .iter()
-                .map(move |t| t.map(|k| i.positions[k as usize]))
-        })
-        .collect()
+/// Occluding triangles near a point, through an obvhs BVH over their boxes: the per-light range
+/// test costs O(log n + hits), not O(n), so a level with 1,000 lights and 1M triangles plans in
+/// moments.
+struct TriIndex {
+    tree: Option<obvhs::bvh2::Bvh2>,
+}
+
+impl TriIndex {
+    fn new(tris: &[[Vec3; 3]]) -> Self {
+        let boxes: Vec<Aabb> = tris
+            .iter()
+            .map(|t| {
+                Aabb::new(
+                    t[0].min(t[1]).min(t[2]).into(),
+                    t[0].max(t[1]).max(t[2]).into(),
+                )
+            })
+            .collect();
+        let tree = (!boxes.is_empty()).then(|| {
+            let mut d = std::time::Duration::ZERO;
+            obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut d)
+        });
+        TriIndex { tree }
+    }
+
+    /// The triangles whose box meets the sphere (c, r), in ascending index order.
+    fn in_sphere(&self, tris: &[[Vec3; 3]], c: Vec3, r: f32) -> Vec<usize> {
+        let mut out = Vec::new();
+        if let Some(tree) = &self.tree {
+            let q = Aabb::new((c - Vec3::splat(r)).into(), (c + Vec3::splat(r)).into());
+            tree.aabb_traverse(q, |b, node| {
+                let n = &b.nodes[node as usize];
+                for k in n.first_index..n.first_index + n.prim_count {
+                    let i = b.primitive_indices[k as usize] as usize;
+                    if tri_in_sphere(&tris[i], c, r) {
+                        out.push(i);
+                    }
+                }
+                true
+            });
+        }
+        out.sort_unstable();
+        out
+    }
 }
 
 /// Can no triangle of the set shadow another? True when every vertex lies behind or on every
@@ -106,6 +139,19 @@ fn is_convex_set(tris: &[[Vec3; 3]], tol: f32) -> bool {
     })
 }
 
+/// The plane (unit normal, offset) every occluding triangle lies in, if they share one.
+fn occluder_plane(tris: &[[Vec3; 3]], tol: f32) -> Option<(Vec3, f32)> {
+    let n = tris.iter().find_map(|t| {
+        let n = (t[1] - t[0]).cross(t[2] - t[0]);
+        (n.length() > 0.0).then(|| n.normalize())
+    })?;
+    let d0 = n.dot(tris[0][0]);
+    tris.iter()
+        .flatten()
+        .all(|p| (n.dot(*p) - d0).abs() <= tol)
+        .then_some((n, d0))
+}
+
 fn tri_in_sphere(t: &[Vec3; 3], c: Vec3, r: f32) -> bool {
     // Conservative: the triangle's bounding box against the sphere.
     let lo = t[0].min(t[1]).min(t[2]);
@@ -119,9 +165,32 @@ pub fn plan(scene: &Scene) -> EffectPlan {
     let tol = 1e-6 * diag;
     let min_dist = lights::min_distance(diag);
     let occluders = occluder_triangles(scene);
-    let receivers = receiver_triangles(scene);
+    let needs_index = !occluders.is_empty()
+        && scene
+            .lights
+            .iter()
+            .any(|l| l.range.is_some() && l.kind != LightKind::Directional && l.cast_shadows);
+    let index = if needs_index {
+        TriIndex::new(&occluders)
+    } else {
+        TriIndex { tree: None }
+    };
     let all_receivers_occlude = scene.instances.iter().all(|i| !i.bake || i.cast_shadows);
     let whole_scene_convex = all_receivers_occlude && is_convex_set(&occluders, tol);
+    // Occluders that are all one plane can only shadow a receiver on the far side of it from
+    // the light: [min, max] signed distance of every receiver vertex to that plane.
+    let plane = occluder_plane(&occluders, tol).map(|(n, d0)| {
+        let (lo, hi) = scene
+            .instances
+            .iter()
+            .filter(|i| i.bake)
+            .flat_map(|i| i.positions.iter())
+            .map(|p| n.dot(*p) - d0)
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            });
+        (n, d0, lo, hi)
+    });
 
     let mut light_plans = Vec::new();
     let mut light_data = Vec::new();
@@ -143,21 +212,34 @@ pub fn plan(scene: &Scene) -> EffectPlan {
                 "the only geometry is one plane or one convex surface: nothing can lie between the light and a lit point"
                     .to_string(),
             )
+        } else if let Some((n, d0, lo, hi)) = plane
+            && {
+                let side = if l.kind == LightKind::Directional {
+                    -n.dot(l.direction)
+                } else {
+                    n.dot(l.position) - d0
+                };
+                (side >= 0.0 && lo >= -tol) || (side <= 0.0 && hi <= tol)
+            }
+        {
+            (
+                false,
+                "the occluders are one plane, with the light and every receiver on the same side of it"
+                    .to_string(),
+            )
         } else if let Some(r) = influence {
-            let c = l.position;
-            let occ_in: Vec<[Vec3; 3]> = occluders
-                .iter()
-                .filter(|t| tri_in_sphere(t, c, r))
-                .copied()
+            let occ_in: Vec<[Vec3; 3]> = index
+                .in_sphere(&occluders, l.position, r)
+                .into_iter()
+                .map(|i| occluders[i])
                 .collect();
-            let rec_in = receivers.iter().filter(|t| tri_in_sphere(t, c, r)).count();
             if occ_in.is_empty() {
                 (
                     false,
                     "no occluding triangle lies within the light's range".to_string(),
                 )
-            } else if all_receivers_occlude && rec_in <= occ_in.len() && is_convex_set(&occ_in, tol)
-            {
+            } else if all_receivers_occlude && is_convex_set(&occ_in, tol) {
+                // Every receiver in range is one of these triangles (receivers all occlude).
                 (
                     false,
                     "the geometry within the light's range is one plane or convex surface"
@@ -350,9 +432,29 @@ pub struct LightTiles {
 
 /// Cull range-limited lights per tile (`cull = false`: every light in every tile, the
 /// brute-force path the tests compare against).
+///
+/// Lights with a range go into an obvhs BVH over their range boxes; a tile asks it for the
+/// lights whose box overlaps its own, so building the lists costs O(tiles · log lights + pairs)
+/// rather than O(tiles · lights). Lights without a range (directional, physical falloff with
+/// no `range`) reach every tile. Each list is in ascending light order — the order the
+/// brute-force path sums in, so culling never changes a result's bits.
 pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> LightTiles {
     let ntiles = samples.len().div_ceil(TILE);
     let all: Vec<u32> = (0..lights.len() as u32).collect();
+    let unbounded: Vec<u32> = all
+        .iter()
+        .copied()
+        .filter(|&i| range_box(&lights[i as usize]).is_none())
+        .collect();
+    let bounded: Vec<(u32, Aabb)> = all
+        .iter()
+        .filter_map(|&i| range_box(&lights[i as usize]).map(|b| (i, b)))
+        .collect();
+    let boxes: Vec<Aabb> = bounded.iter().map(|(_, b)| *b).collect();
+    let tree = (!boxes.is_empty()).then(|| {
+        let mut t = std::time::Duration::ZERO;
+        obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut t)
+    });
     let lists: Vec<Vec<u32>> = (0..ntiles)
         .into_par_iter()
         .map(|t| {
@@ -368,10 +470,20 @@ pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> Ligh
             }
             let centre = (lo + hi) * 0.5;
             let half = (hi - lo).length() * 0.5;
-            all.iter()
-                .copied()
-                .filter(|&i| reaches(&lights[i as usize], lo, hi, centre, half))
-                .collect()
+            let mut list: Vec<u32> = unbounded.clone();
+            if let Some(tree) = &tree {
+                let query = Aabb::new(lo.into(), hi.into());
+                tree.aabb_traverse(query, |b, node| {
+                    let n = &b.nodes[node as usize];
+                    for k in n.first_index..n.first_index + n.prim_count {
+                        list.push(bounded[b.primitive_indices[k as usize] as usize].0);
+                    }
+                    true
+                });
+            }
+            list.retain(|&i| reaches(&lights[i as usize], lo, hi, centre, half));
+            list.sort_unstable();
+            list
         })
         .collect();
     let mut offsets = Vec::with_capacity(ntiles + 1);
@@ -385,6 +497,18 @@ pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> Ligh
         offsets,
         lights: flat,
     }
+}
+
+/// The box around a light's range sphere; `None` for a light that reaches everywhere.
+fn range_box(l: &LightData) -> Option<Aabb> {
+    if l.kind == lights::KIND_DIRECTIONAL || l.range <= 0.0 || !l.range.is_finite() {
+        return None;
+    }
+    let p = Vec3::from(l.position);
+    Some(Aabb::new(
+        (p - Vec3::splat(l.range)).into(),
+        (p + Vec3::splat(l.range)).into(),
+    ))
 }
 
 /// Can the light reach any point of the box? Conservative.

@@ -44,6 +44,19 @@ pub struct Texel {
 pub struct Samples {
     pub samples: Vec<Sample>,
     pub texels: Vec<Texel>,
+    /// Where each sample lies on the source mesh (only from [`rasterize_traced`]).
+    pub origins: Vec<Origin>,
+}
+
+/// A sample's place on its source triangle: `accuracy` finds the same surface point in an
+/// atlas of another density through it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Origin {
+    /// Index into `Scene::instances`.
+    pub instance: u32,
+    /// Index into that instance's `triangles`.
+    pub face: u32,
+    pub bary: [f32; 3],
 }
 
 struct UvTri {
@@ -52,6 +65,8 @@ struct UvTri {
     n: [Vec3; 3],
     material: u32,
     page: u32,
+    instance: u32,
+    face: u32,
 }
 
 /// Hash of a texel's coordinates: the seed of everything random about it.
@@ -151,12 +166,21 @@ fn overlaps(t: &[Vec2; 3], x: f32, y: f32) -> bool {
 
 /// Generate the samples of every covered texel of the atlas.
 pub fn rasterize(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) -> Samples {
+    rasterize_with(scene, atlas, samples_per_texel, false)
+}
+
+/// [`rasterize`], also recording each sample's [`Origin`].
+pub fn rasterize_traced(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) -> Samples {
+    rasterize_with(scene, atlas, samples_per_texel, true)
+}
+
+fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: bool) -> Samples {
     let size = atlas.page_size;
     // Gather triangles in a fixed order (instance, triangle).
     let mut tris = Vec::new();
     for iu in &atlas.instances {
         let inst = &scene.instances[iu.instance];
-        for t in &iu.triangles {
+        for (t, &face) in iu.triangles.iter().zip(&iu.faces) {
             let v = t.map(|k| iu.vertices[k as usize]);
             tris.push(UvTri {
                 uv: v.map(|v| v.uv),
@@ -164,6 +188,8 @@ pub fn rasterize(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) -> Sample
                 n: v.map(|v| inst.normals[v.xref as usize]),
                 material: inst.material,
                 page: v[0].page,
+                instance: iu.instance as u32,
+                face,
             });
         }
     }
@@ -204,60 +230,107 @@ pub fn rasterize(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) -> Sample
         s = e;
     }
 
-    let per_texel: Vec<Vec<Sample>> = groups
-        .par_iter()
-        .map(|&(s, e)| {
-            let (page, x, y) = unkey(pairs[s].0);
-            let seed = texel_seed(page, x, y);
-            let cands = &pairs[s..e];
-            let mut out = Vec::new();
-            for i in 0..samples_per_texel.max(1) {
-                let q = Vec2::new(x as f32, y as f32) + subsample(i, samples_per_texel, seed);
-                for &(_, ti) in cands {
-                    let t = &tris[ti as usize];
-                    if let Some(b) = barycentric(&t.uv, q)
-                        && b.iter().all(|&w| w >= 0.0)
-                    {
-                        out.push(make_sample(t, b, pcg_hash(seed.wrapping_add(i))));
-                        break;
+    // Texels in chunks (one allocation per chunk, not per texel), concatenated in order.
+    let spt = samples_per_texel.max(1);
+    let parts: Vec<(Vec<Sample>, Vec<Origin>, Vec<Texel>)> = groups
+        .par_chunks(4096)
+        .map(|chunk| {
+            let mut samples = Vec::with_capacity(chunk.len() * spt as usize);
+            let mut origins = Vec::new();
+            let mut texels = Vec::with_capacity(chunk.len());
+            for &(s, e) in chunk {
+                let (page, x, y) = unkey(pairs[s].0);
+                let seed = texel_seed(page, x, y);
+                let cands = &pairs[s..e];
+                let first = samples.len();
+                let push = |samples: &mut Vec<Sample>,
+                            origins: &mut Vec<Origin>,
+                            t: &UvTri,
+                            b: [f32; 3],
+                            seed: u32| {
+                    let (sm, b) = make_sample(t, b, seed);
+                    samples.push(sm);
+                    if traced {
+                        origins.push(Origin {
+                            instance: t.instance,
+                            face: t.face,
+                            bary: b,
+                        });
+                    }
+                };
+                for i in 0..spt {
+                    let q = Vec2::new(x as f32, y as f32) + subsample(i, samples_per_texel, seed);
+                    for &(_, ti) in cands {
+                        let t = &tris[ti as usize];
+                        if let Some(b) = barycentric(&t.uv, q)
+                            && b.iter().all(|&w| w >= 0.0)
+                        {
+                            push(
+                                &mut samples,
+                                &mut origins,
+                                t,
+                                b,
+                                pcg_hash(seed.wrapping_add(i)),
+                            );
+                            break;
+                        }
                     }
                 }
-            }
-            if out.is_empty() {
-                let c = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
-                let mut best: Option<([f32; 3], f32, u32)> = None;
-                for &(_, ti) in cands {
-                    let (b, d) = closest_point(&tris[ti as usize].uv, c);
-                    if best.is_none_or(|(_, bd, _)| d < bd) {
-                        best = Some((b, d, ti));
+                if samples.len() == first {
+                    let c = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+                    let mut best: Option<([f32; 3], f32, u32)> = None;
+                    for &(_, ti) in cands {
+                        let (b, d) = closest_point(&tris[ti as usize].uv, c);
+                        if best.is_none_or(|(_, bd, _)| d < bd) {
+                            best = Some((b, d, ti));
+                        }
+                    }
+                    if let Some((b, _, ti)) = best {
+                        push(
+                            &mut samples,
+                            &mut origins,
+                            &tris[ti as usize],
+                            b,
+                            pcg_hash(seed),
+                        );
                     }
                 }
-                if let Some((b, _, ti)) = best {
-                    out.push(make_sample(&tris[ti as usize], b, pcg_hash(seed)));
-                }
+                texels.push(Texel {
+                    page,
+                    x,
+                    y,
+                    first: first as u32,
+                    count: (samples.len() - first) as u32,
+                });
             }
-            out
+            (samples, origins, texels)
         })
         .collect();
 
-    let mut samples = Vec::with_capacity(per_texel.iter().map(Vec::len).sum());
+    let total: usize = parts.iter().map(|p| p.0.len()).sum();
+    let mut samples = Vec::with_capacity(total);
+    let mut origins = Vec::with_capacity(if traced { total } else { 0 });
     let mut texels = Vec::with_capacity(groups.len());
-    for (g, list) in groups.iter().zip(per_texel) {
-        let (page, x, y) = unkey(pairs[g.0].0);
-        let ti = texels.len() as u32;
-        texels.push(Texel {
-            page,
-            x,
-            y,
-            first: samples.len() as u32,
-            count: list.len() as u32,
-        });
-        samples.extend(list.into_iter().map(|mut s| {
-            s.texel = ti;
-            s
+    for (s, o, t) in parts {
+        let base_s = samples.len() as u32;
+        samples.extend(s);
+        origins.extend(o);
+        texels.extend(t.into_iter().map(|mut x| {
+            x.first += base_s;
+            x
         }));
     }
-    Samples { samples, texels }
+    // Each sample's texel index, now that texels are numbered globally.
+    for (ti, t) in texels.iter().enumerate() {
+        for s in &mut samples[t.first as usize..(t.first + t.count) as usize] {
+            s.texel = ti as u32;
+        }
+    }
+    Samples {
+        samples,
+        texels,
+        origins,
+    }
 }
 
 fn key(page: u32, x: u32, y: u32) -> u64 {
@@ -273,21 +346,53 @@ fn unkey(k: u64) -> (u32, u32, u32) {
     )
 }
 
-fn make_sample(t: &UvTri, b: [f32; 3], seed: u32) -> Sample {
+/// How far (in texels) every sample stays inside its triangle's edges.
+///
+/// A sample exactly on an edge — a texel centre on a chart border, or a clamped fallback point —
+/// starts its shadow rays in the plane of the neighbouring face (a wall's foot, a box's rim),
+/// where "hit at t = 0" is decided by rounding and the two backends may round differently.
+/// 1/128 texel inside, the same in world units at every scene scale, the answer is geometric.
+pub const EDGE_INSET_TEXELS: f32 = 1.0 / 128.0;
+
+/// Barycentrics moved at least [`EDGE_INSET_TEXELS`] inside every edge of the UV triangle.
+fn inset(t: &[Vec2; 3], b: [f32; 3]) -> [f32; 3] {
+    let area2 = cross2(t[1] - t[0], t[2] - t[0]).abs();
+    let mut out = [0.0; 3];
+    for i in 0..3 {
+        // Height over the edge opposite vertex i, in texels.
+        let edge = (t[(i + 2) % 3] - t[(i + 1) % 3]).length();
+        let h = if edge > 0.0 { area2 / edge } else { 0.0 };
+        let floor = if h > 0.0 {
+            (EDGE_INSET_TEXELS / h).min(0.25)
+        } else {
+            1.0 / 3.0
+        };
+        out[i] = b[i].max(floor);
+    }
+    let s = out[0] + out[1] + out[2];
+    out.map(|x| x / s)
+}
+
+/// The sample at barycentrics `b` (moved inside the edges), and the barycentrics used.
+fn make_sample(t: &UvTri, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
+    let b = inset(&t.uv, b);
     let p = t.p[0] * b[0] + t.p[1] * b[1] + t.p[2] * b[2];
     let ng = (t.p[1] - t.p[0])
         .cross(t.p[2] - t.p[0])
         .normalize_or(Vec3::Y);
     let n = (t.n[0] * b[0] + t.n[1] * b[1] + t.n[2] * b[2]).normalize_or(ng);
     let ng = if ng.dot(n) < 0.0 { -ng } else { ng };
-    Sample {
-        position: p.to_array(),
-        material: t.material,
-        normal: n.to_array(),
-        seed,
-        geo_normal: ng.to_array(),
-        texel: 0,
-    }
+    (
+        Sample {
+            position: p.to_array(),
+            material: t.material,
+            normal: n.to_array(),
+            seed,
+            geo_normal: ng.to_array(),
+            texel: 0,
+        },
+        b,
+    )
 }
 
 #[cfg(test)]

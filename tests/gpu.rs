@@ -5,123 +5,8 @@
 mod common;
 use common::*;
 use glam::Vec3;
-use lumel::settings::BackendChoice;
 use serde_json::json;
 use std::path::Path;
-
-fn gpu_available() -> bool {
-    unsafe_set_runtime_dir();
-    match lumel::bake::gpu::GpuBackend::new(true) {
-        Ok(_) => true,
-        Err(e) => {
-            assert!(
-                std::env::var("LUMEL_REQUIRE_GPU").is_err(),
-                "LUMEL_REQUIRE_GPU is set but: {e:#}"
-            );
-            eprintln!("notice: no GPU adapter ({e:#}); GPU tests skipped");
-            false
-        }
-    }
-}
-
-fn unsafe_set_runtime_dir() {
-    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        // Silences a harmless Mesa warning; tests are single-purpose processes.
-        unsafe { std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir()) };
-    }
-}
-
-/// Bake on both backends and compare: ≤ 1e-4 relative on ≥ 99.9 % of texels, median ≤ 1e-6.
-fn compare(path: &Path, samples: u32) -> (Result_, Result_) {
-    let d = path.parent().unwrap();
-    let mut j = job(path, d);
-    j.overrides.samples = Some(samples);
-    j.backend = BackendChoice::Cpu;
-    let cpu = bake_in_memory(&j);
-    j.backend = BackendChoice::Gpu;
-    let gpu = bake_in_memory(&j);
-    assert_eq!(cpu.texels.len(), gpu.texels.len());
-    let mut diffs: Vec<f32> = cpu
-        .values
-        .iter()
-        .zip(&gpu.values)
-        .map(|(a, b)| {
-            (0..3)
-                .map(|c| {
-                    let scale = a[c].abs().max(b[c].abs()).max(1e-30);
-                    if a[c] == b[c] {
-                        0.0
-                    } else {
-                        (a[c] - b[c]).abs() / scale
-                    }
-                })
-                .fold(0.0, f32::max)
-        })
-        .collect();
-    // Texels where some light is (partly) blocked, on either backend, judged against an
-    // unshadowed CPU bake of the same samples.
-    let mut p = lumel::pipeline::prepare(&j).unwrap();
-    for l in &mut p.plan.light_data {
-        l.flags &= !lumel::lights::FLAG_CASTS_SHADOWS;
-    }
-    p.plan.variant.shadows = false;
-    let unsh = lumel::pipeline::bake_prepared(&mut p, BackendChoice::Cpu, false)
-        .unwrap()
-        .texel_values;
-    let at: std::collections::HashMap<(u32, u32, u32), usize> = cpu
-        .texels
-        .iter()
-        .enumerate()
-        .map(|(i, t)| ((t.page, t.x, t.y), i))
-        .collect();
-    let shadowed = |i: usize| {
-        (0..3).any(|c| unsh[i][c] - cpu.values[i][c].min(gpu.values[i][c]) > 1e-4 * unsh[i][c])
-    };
-    let mut off_edge = 0;
-    for (i, &dv) in diffs.iter().enumerate() {
-        if dv <= 1e-4 {
-            continue;
-        }
-        let t = &cpu.texels[i];
-        let near_shadow = (-1i64..=1).any(|dy| {
-            (-1i64..=1).any(|dx| {
-                let key = (t.page, (t.x as i64 + dx) as u32, (t.y as i64 + dy) as u32);
-                at.get(&key).is_some_and(|&k| shadowed(k))
-            })
-        });
-        if !near_shadow {
-            off_edge += 1;
-        }
-    }
-    assert_eq!(
-        off_edge,
-        0,
-        "{}: {off_edge} texels differ by more than 1e-4 away from any shadow edge",
-        path.display()
-    );
-    diffs.sort_by(f32::total_cmp);
-    let bad = diffs.iter().filter(|&&x| x > 1e-4).count();
-    let median = diffs[diffs.len() / 2];
-    // Shadow edges are a thin set: at most 3 % of texels even in these small, shadow-rich scenes.
-    assert!(
-        (bad as f64) <= 0.03 * diffs.len() as f64,
-        "{}: {bad} of {} texels differ by more than 1e-4 (max {})",
-        path.display(),
-        diffs.len(),
-        diffs.last().unwrap()
-    );
-    eprintln!(
-        "{}: {bad} of {} texels beyond 1e-4, all at shadow edges; median {median:e}",
-        path.display(),
-        diffs.len()
-    );
-    assert!(median <= 1e-6, "median relative difference {median}");
-    assert_eq!(
-        cpu.counters.light_evaluations,
-        gpu.counters.light_evaluations
-    );
-    (cpu, gpu)
-}
 
 #[test]
 fn gpu_matches_cpu_on_the_analytic_scenes() {
@@ -136,7 +21,7 @@ fn gpu_matches_cpu_on_the_analytic_scenes() {
     s.light(json!({"type": "point", "intensity": 10.0}), lp, None);
     let p = d.join("phys.gltf");
     s.write_gltf(&p);
-    let (_, gpu) = compare(&p, 1);
+    let (_, gpu) = compare(&job(&p, &d));
     for (t, v) in gpu.texels.iter().zip(&gpu.values) {
         let q = Vec3::from(sample_of(&gpu, t).position);
         assert!(rel(v[0], point_over_plane(10.0, lp, q)) < 1e-4);
@@ -158,7 +43,7 @@ fn gpu_matches_cpu_on_the_analytic_scenes() {
     );
     let p = d.join("mix.gltf");
     s.write_gltf(&p);
-    let (cpu, gpu) = compare(&p, 1);
+    let (cpu, gpu) = compare(&job(&p, &d));
     // Directional term on its own: at 80° every texel gets ≥ 3·cos 80°.
     assert!(
         gpu.values
@@ -190,7 +75,9 @@ fn gpu_matches_cpu_with_shadows_and_soft_shadows() {
     );
     let p = d.join("box.gltf");
     s.write_gltf(&p);
-    let (cpu, gpu) = compare(&p, 4);
+    let mut j = job(&p, &d);
+    j.overrides.samples = Some(4);
+    let (cpu, gpu) = compare(&j);
     assert!(cpu.counters.shadow_rays > 0);
     // Shadow rays may differ only where a sample's ray grazes an edge; counts agree closely.
     let (a, b) = (
@@ -210,5 +97,100 @@ fn gpu_matches_cpu_on_the_shipped_arena() {
     let local = d.join("arena.gltf");
     std::fs::copy(&arena, &local).unwrap();
     std::fs::copy(arena.with_extension("bin"), local.with_extension("bin")).unwrap();
-    compare(&local, 1);
+    compare(&job(&local, &d));
+}
+
+/// Each GPU failure is a clear error on `--backend gpu`, and under `auto` a warning and a CPU
+/// re-bake with the CPU's answer — never a panic or a hang.
+#[test]
+fn gpu_failures_are_errors_or_cpu_rebakes() {
+    use lumel::bake::gpu::{Fault, GpuBackend};
+    if !gpu_available() {
+        return;
+    }
+    let d = tmpdir("gpu-fault");
+    let mut s = SceneBuilder::default();
+    s.add(floor(2.0, 0.0));
+    s.add(boxm(Vec3::new(-0.5, 0.0, -0.5), Vec3::new(0.5, 1.0, 0.5)));
+    s.light(
+        json!({"type": "point", "intensity": 10.0}),
+        Vec3::new(0.3, 2.0, 0.2),
+        None,
+    );
+    let p = d.join("fault.gltf");
+    s.write_gltf(&p);
+    let j = job(&p, &d);
+    let cpu = bake_in_memory(&j);
+    for (fault, says) in [
+        (Fault::InvalidShader, "pipeline failed to build"),
+        (Fault::OversizedBuffer, "buffer allocation failed"),
+        (Fault::DeviceLost, "device lost"),
+    ] {
+        let mut prep = lumel::pipeline::prepare(&j).unwrap();
+        let mut g = GpuBackend::new(true).unwrap();
+        g.inject_fault(fault);
+        let e = lumel::pipeline::bake_prepared_on(&mut prep, Box::new(g), false, false)
+            .err()
+            .unwrap_or_else(|| panic!("{fault:?}: the bake should fail"));
+        let msg = format!("{e:#}");
+        assert!(msg.contains(says), "{fault:?}: {msg}");
+
+        let mut prep = lumel::pipeline::prepare(&j).unwrap();
+        let mut g = GpuBackend::new(true).unwrap();
+        g.inject_fault(fault);
+        let b = lumel::pipeline::bake_prepared_on(&mut prep, Box::new(g), true, false)
+            .unwrap_or_else(|e| panic!("{fault:?}: no CPU re-bake: {e:#}"));
+        assert_eq!(b.backend_name, "cpu", "{fault:?}");
+        assert!(
+            prep.scene
+                .warnings
+                .iter()
+                .any(|w| w.contains("re-baked on the CPU") && w.contains(says)),
+            "{fault:?}: {:?}",
+            prep.scene.warnings
+        );
+        assert_eq!(b.texel_values, cpu.values, "{fault:?}");
+    }
+}
+
+/// A 4096² page whose samples need more than one storage binding (128 MiB on lavapipe): the
+/// dispatch is chunked within the adapter's limits and every texel is still exact.
+#[test]
+fn gpu_bakes_a_4096_page_beyond_one_binding() {
+    if !gpu_available() {
+        return;
+    }
+    let d = tmpdir("gpu-4096");
+    let mut s = SceneBuilder::default();
+    s.add(floor(16.5, 0.0));
+    let dir = Vec3::new(0.0, -1.0, -1.0).normalize();
+    s.light(
+        json!({"type": "directional", "intensity": 2.0}),
+        Vec3::ZERO,
+        Some(dir),
+    );
+    let p = d.join("big.gltf");
+    s.write_gltf(&p);
+    let mut j = job(&p, &d);
+    j.overrides.page_size = Some(4096);
+    j.overrides.texel_density = Some(64.0);
+    j.backend = lumel::settings::BackendChoice::Gpu;
+    let g = lumel::bake::gpu::GpuBackend::new(true).unwrap();
+    let binding = g.limits().max_storage_buffer_binding_size as usize;
+    let mut prep = lumel::pipeline::prepare(&j).unwrap();
+    assert_eq!(prep.atlas.page_size, 4096);
+    let b = lumel::pipeline::bake_prepared_on(&mut prep, Box::new(g), false, false).unwrap();
+    let bytes = b.samples.samples.len() * std::mem::size_of::<lumel::raster::Sample>();
+    assert!(
+        bytes > binding,
+        "{bytes} bytes of samples fit one {binding}-byte binding: not a chunking test"
+    );
+    let e = 2.0 * std::f32::consts::FRAC_1_SQRT_2;
+    let worst = b
+        .texel_values
+        .iter()
+        .map(|v| rel(v[0], e))
+        .fold(0.0, f32::max);
+    assert!(worst < 1e-5, "worst relative error {worst}");
+    assert_eq!(b.pages.len(), 1);
 }

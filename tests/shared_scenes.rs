@@ -108,7 +108,7 @@ fn every_shared_scene_bakes_or_fails_clearly() {
         &table,
     );
     assert!(
-        baked >= list.len() - 1,
+        baked == list.len(),
         "only {baked} of {} scenes baked:\n{table}",
         list.len()
     );

@@ -38,7 +38,9 @@ struct Params {
     tile_count: u32,
     scene_scale: f32,
     far: f32,
-    _pad: [u32; 2],
+    /// World → occlusion space (`Occluders::space`).
+    space: f32,
+    _pad: u32,
 }
 
 pub struct GpuBackend {
@@ -46,7 +48,23 @@ pub struct GpuBackend {
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     limits: wgpu::Limits,
+    /// Set by the device-lost callback.
     lost: Arc<Mutex<Option<String>>>,
+    /// The first error no error scope caught (wgpu's default handler would panic).
+    uncaptured: Arc<Mutex<Option<String>>>,
+    fault: Option<Fault>,
+}
+
+/// Failures the failure-path tests provoke through the real wgpu calls (lavapipe will not run
+/// out of memory or lose its device on demand). Never set by the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fault {
+    /// The shader source gets a syntax error: pipeline creation fails validation.
+    InvalidShader,
+    /// A buffer larger than the adapter's `max_buffer_size` is requested.
+    OversizedBuffer,
+    /// The device is destroyed before the first dispatch.
+    DeviceLost,
 }
 
 fn rank(t: wgpu::DeviceType) -> u32 {
@@ -102,20 +120,48 @@ impl GpuBackend {
         let lost = Arc::new(Mutex::new(None));
         let l2 = lost.clone();
         device.set_device_lost_callback(move |reason, msg| {
-            *l2.lock().unwrap() = Some(format!("{reason:?}: {msg}"));
+            *l2.lock().unwrap_or_else(|e| e.into_inner()) = Some(format!("{reason:?}: {msg}"));
         });
+        let uncaptured = Arc::new(Mutex::new(None));
+        let u2 = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            u2.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .get_or_insert_with(|| e.to_string());
+        }));
         Ok(GpuBackend {
             device,
             queue,
             info,
             limits,
             lost,
+            uncaptured,
+            fault: None,
         })
     }
 
-    fn check_lost(&self) -> Result<()> {
-        if let Some(m) = self.lost.lock().unwrap().clone() {
+    /// The device's limits (the binding and buffer sizes chunks are fitted to).
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.limits
+    }
+
+    /// Provoke `fault` in the next bake (failure-path tests only).
+    pub fn inject_fault(&mut self, fault: Fault) {
+        self.fault = Some(fault);
+    }
+
+    /// Device loss or an error outside any scope turns into an error here, never a panic.
+    fn check_health(&self) -> Result<()> {
+        if let Some(m) = self.lost.lock().unwrap_or_else(|e| e.into_inner()).clone() {
             bail!("GPU device lost ({m})");
+        }
+        if let Some(m) = self
+            .uncaptured
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+        {
+            bail!("GPU error: {m}");
         }
         Ok(())
     }
@@ -129,9 +175,9 @@ impl GpuBackend {
                 max >> 20
             );
         }
-        // Empty bindings are not allowed: pad to one 48-byte element.
+        // Empty bindings are not allowed: pad to a few elements of the largest struct (80 B).
         let data: Vec<u8> = if bytes.is_empty() {
-            vec![0; 48]
+            vec![0; 256]
         } else {
             bytes.to_vec()
         };
@@ -193,10 +239,16 @@ impl Backend for GpuBackend {
             }
             _ => (Vec::new(), Vec::new()),
         };
+        self.check_health()?;
+        let source = if self.fault == Some(Fault::InvalidShader) {
+            format!("{SHADER}\nfn injected_fault( {{")
+        } else {
+            SHADER.to_string()
+        };
         let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("lumel bake"),
-            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+            source: wgpu::ShaderSource::Wgsl(source.into()),
         });
         let b = |x: bool| if x { 1.0 } else { 0.0 };
         let constants = [
@@ -223,7 +275,9 @@ impl Backend for GpuBackend {
             bail!("GPU pipeline failed to build: {e}");
         }
 
+        // Allocation failures: out of memory, or a size the device refuses (validation).
         let oom = dev.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let invalid = dev.push_error_scope(wgpu::ErrorFilter::Validation);
         let lights = self.storage("lights", bytemuck::cast_slice(input.lights))?;
         let materials = self.storage("materials", bytemuck::cast_slice(input.materials))?;
         let mut tiles: Vec<u32> = input.tiles.offsets.clone();
@@ -274,8 +328,22 @@ impl Backend for GpuBackend {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        if self.fault == Some(Fault::OversizedBuffer) {
+            let _ = dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("injected oversized buffer"),
+                size: self.limits.max_buffer_size.saturating_add(1 << 20),
+                usage: wgpu::BufferUsages::STORAGE,
+                mapped_at_creation: false,
+            });
+        }
+        if let Some(e) = pollster::block_on(invalid.pop()) {
+            bail!("GPU buffer allocation failed: {e}");
+        }
         if let Some(e) = pollster::block_on(oom.pop()) {
             bail!("GPU out of memory: {e}");
+        }
+        if self.fault == Some(Fault::DeviceLost) {
+            dev.destroy();
         }
         let layout = pipeline.get_bind_group_layout(0);
         let entries = [
@@ -323,7 +391,8 @@ impl Backend for GpuBackend {
                 tile_count: (input.tiles.offsets.len() - 1) as u32,
                 scene_scale: input.scene_scale,
                 far: input.far,
-                _pad: [0; 2],
+                space: input.occluders.space,
+                _pad: 0,
             };
             self.queue
                 .write_buffer(&params_buf, 0, bytemuck::bytes_of(&params));
@@ -343,6 +412,7 @@ impl Backend for GpuBackend {
             enc.copy_buffer_to_buffer(&result_buf, 0, &readback, 0, bytes);
             enc.copy_buffer_to_buffer(&counters_buf, 0, &readback, result_size, 8);
             self.queue.submit([enc.finish()]);
+            self.check_health()?;
             let slice = readback.slice(..);
             let (tx, rx) = std::sync::mpsc::channel();
             slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -350,7 +420,7 @@ impl Backend for GpuBackend {
             });
             dev.poll(wgpu::PollType::wait_indefinitely())
                 .map_err(|e| anyhow!("GPU wait failed: {e}"))?;
-            self.check_lost()?;
+            self.check_health()?;
             rx.recv()
                 .map_err(|_| anyhow!("GPU readback was abandoned"))?
                 .map_err(|e| anyhow!("GPU readback failed: {e}"))?;
@@ -368,6 +438,10 @@ impl Backend for GpuBackend {
             readback.unmap();
             offset += count;
             progress(offset as u64, n as u64);
+            log::debug!(
+                "gpu chunk: {count} samples at {offset}, {:.3} s",
+                started.elapsed().as_secs_f64()
+            );
             // Size the next chunk from the measured rate.
             let dt = started.elapsed().as_secs_f64().max(1e-4);
             let ideal = (count as f64 * TARGET_DISPATCH_S / dt) as usize;

@@ -53,10 +53,35 @@ enum Tree {
 }
 
 /// The occluders of one bake.
+///
+/// They live in *occlusion space*: world coordinates times a power of two, `space`, chosen so
+/// the occluders' extent is near 2^16. Scaling by a power of two is exact in f32 (it commutes
+/// with rounding), so every test gives the answer it would in world space — except that obvhs's
+/// CWBVH node test clamps entry distances to a fixed 1e-4 (`cwbvh::node::EPSILON`), which in world
+/// units would cull occluders within 0.1 mm of a ray origin (at millimetre scale: everything).
+/// In occlusion space that clamp is ~1.5e-9 of the scene, far below the origin offset.
 pub struct Occluders {
     tree: Tree,
-    /// Triangles in the BVH's primitive order.
+    /// Triangles in the BVH's primitive order, in occlusion space.
     pub tris: Vec<[Vec3A; 3]>,
+    /// World → occlusion space factor (a power of two).
+    pub space: f32,
+}
+
+/// The power of two that brings `extent` near 2^16 while keeping `magnitude` (the largest
+/// coordinate) far from f32 overflow.
+pub fn occlusion_space(extent: f32, magnitude: f32) -> f32 {
+    let e = if extent.is_finite() && extent > 0.0 {
+        extent
+    } else {
+        1.0
+    };
+    let mut k = 16 - e.log2().ceil() as i32;
+    if magnitude.is_finite() && magnitude > 0.0 {
+        k = k.min((1e30f32 / magnitude).log2().floor() as i32);
+    }
+    let k = k.clamp(-126, 127);
+    f32::from_bits(((k + 127) as u32) << 23)
 }
 
 impl Occluders {
@@ -65,14 +90,23 @@ impl Occluders {
             return Occluders {
                 tree: Tree::Empty,
                 tris: Vec::new(),
+                space: 1.0,
             };
         }
+        let (lo, hi) = tris.iter().flatten().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
+        );
+        let space = occlusion_space(
+            (hi - lo).max_element(),
+            lo.abs().max(hi.abs()).max_element(),
+        );
         let input: Vec<Triangle> = tris
             .iter()
             .map(|t| Triangle {
-                v0: t[0].into(),
-                v1: t[1].into(),
-                v2: t[2].into(),
+                v0: (t[0] * space).into(),
+                v1: (t[1] * space).into(),
+                v2: (t[2] * space).into(),
             })
             .collect();
         let mut params = quality.params();
@@ -100,7 +134,7 @@ impl Occluders {
                 [t.v0, t.v1, t.v2]
             })
             .collect();
-        Occluders { tree, tris }
+        Occluders { tree, tris, space }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -115,9 +149,11 @@ impl Occluders {
         }
     }
 
-    /// Is anything in the open segment (0, tmax) along `dir` from `origin`?
+    /// Is anything in the open segment (0, tmax) along `dir` from `origin`? World units; the
+    /// query runs in occlusion space (exact scaling).
     #[inline]
     pub fn occluded(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        let (origin, tmax) = (origin * self.space, tmax * self.space);
         let wr = WatertightRay::new(origin.into(), dir.into(), tmax);
         let ray = Ray::new(origin.into(), dir.into(), 0.0, tmax);
         let tris = &self.tris;

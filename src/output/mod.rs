@@ -42,6 +42,20 @@ impl Staging {
         tmp
     }
 
+    /// sha256 of every staged file, by destination file name.
+    pub fn hashes(&self) -> Result<std::collections::BTreeMap<String, String>> {
+        let mut out = std::collections::BTreeMap::new();
+        for (tmp, dest) in &self.files {
+            let b = std::fs::read(tmp).with_context(|| format!("cannot read {}", tmp.display()))?;
+            let name = dest
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            out.insert(name, report::sha256_hex(&b));
+        }
+        Ok(out)
+    }
+
     pub fn commit(mut self) -> Result<()> {
         for (tmp, dest) in &self.files {
             std::fs::rename(tmp, dest)

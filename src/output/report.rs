@@ -55,6 +55,12 @@ pub struct Report {
     pub warnings: Vec<String>,
     /// The files this bake wrote (names inside the output folder).
     pub outputs: Vec<String>,
+    /// Hash of everything the outputs depend on (`lumel bake` skips a level whose key matches).
+    pub bake_key: String,
+    /// The atlas was read from `STEM.unwrap.bin` (geometry and unwrap settings unchanged).
+    pub unwrap_cached: bool,
+    /// sha256 of every output but this report.
+    pub output_sha256: BTreeMap<String, String>,
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {

@@ -90,6 +90,27 @@ impl Scene {
             .max(self.bounds_max.abs().max_element())
     }
 
+    /// World-space area of the surfaces that get lightmap texels, each weighted by its node's
+    /// texel-density factor squared (relative to `density`): area × density² is the texel count.
+    pub fn baked_area(&self, density: f32) -> f64 {
+        self.instances
+            .iter()
+            .filter(|i| i.bake)
+            .map(|i| {
+                let f = i.texel_density.map_or(1.0, |d| d / density) as f64;
+                let a: f64 = i
+                    .triangles
+                    .iter()
+                    .map(|t| {
+                        let [a, b, c] = t.map(|k| i.positions[k as usize]);
+                        0.5 * (b - a).cross(c - a).length() as f64
+                    })
+                    .sum();
+                a * f * f
+            })
+            .sum()
+    }
+
     pub fn triangle_count(&self) -> usize {
         self.instances.iter().map(|i| i.triangles.len()).sum()
     }

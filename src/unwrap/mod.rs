@@ -5,6 +5,7 @@
 //! UVs here are in texels of their page: x to the right, y down from the first scan line, the
 //! centre of texel (i, j) at (i + ½, j + ½) — glTF's convention once divided by the page size.
 
+pub mod cache;
 mod xatlas_shim;
 
 use crate::scene::Scene;
@@ -27,6 +28,9 @@ pub struct InstanceUv {
     pub instance: usize,
     pub vertices: Vec<UvVertex>,
     pub triangles: Vec<[u32; 3]>,
+    /// For each of `triangles`, its index in `MeshInstance::triangles` (xatlas keeps face
+    /// order; triangles it could not place are left out, so the two can differ).
+    pub faces: Vec<u32>,
 }
 
 #[derive(Clone, Debug)]
@@ -44,6 +48,8 @@ pub struct UnwrapOptions {
     pub padding: u32,
     pub keep_uvs: bool,
 }
+
+const PACK_ATTEMPTS: i32 = 256;
 
 pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -> Result<Atlas> {
     if opts.keep_uvs {
@@ -66,8 +72,10 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
     let mut keep = Vec::new();
     for &i in &baked {
         let inst = &scene.instances[i];
-        // A node's own texel density scales its geometry as xatlas sees it.
-        let s = inst.texel_density.unwrap_or(opts.texel_density) / opts.texel_density;
+        // xatlas sees geometry in texel units (1 unit = 1 texel, a node's own density
+        // included): its fixed epsilons (1e-4 for welding colocal vertices, FLT_EPSILON for
+        // areas) then mean the same at every scene scale instead of collapsing a 7 mm part.
+        let s = inst.texel_density.unwrap_or(opts.texel_density);
         let pos: Vec<f32> = inst
             .positions
             .iter()
@@ -92,13 +100,15 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
         atlas.add_mesh(&decl);
     }
     let pack = xatlas_rs::PackOptions {
-        texels_per_unit: opts.texel_density,
+        texels_per_unit: 1.0,
         resolution: opts.page_size,
         // Charts bigger than a page are scaled down to fit rather than dropped.
         max_chart_size: opts.page_size.saturating_sub(2 * opts.padding + 4).max(8),
         conservative: true,
         padding: opts.padding,
-        attempts: 4096,
+        // Random placements tried per chart. xatlas's default 4096 made packing 3/4 of zdm2's
+        // unwrap (15.7 s); 256 packs the same 10 pages in 4.0 s (64: 3.5 s but 11 pages).
+        attempts: PACK_ATTEMPTS,
         block_align: false,
     };
     atlas.generate_simple(xatlas_rs::ChartOptions::default(), pack);
@@ -115,6 +125,14 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
     let mut unpacked = 0usize;
     for (m, &i) in meshes.iter().zip(&baked) {
         let inst = &scene.instances[i];
+        if m.indices.len() != inst.triangles.len() * 3 {
+            bail!(
+                "{}: xatlas returned {} triangles for {}",
+                inst.name,
+                m.indices.len() / 3,
+                inst.triangles.len()
+            );
+        }
         let vertices: Vec<UvVertex> = m
             .vertices
             .iter()
@@ -125,7 +143,8 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
             })
             .collect();
         let mut triangles = Vec::with_capacity(m.indices.len() / 3);
-        for t in m.indices.chunks_exact(3) {
+        let mut faces = Vec::with_capacity(m.indices.len() / 3);
+        for (f, t) in m.indices.chunks_exact(3).enumerate() {
             let tri = [t[0], t[1], t[2]];
             let ok = tri.iter().all(|&k| {
                 let v = vertices.get(k as usize);
@@ -141,6 +160,7 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
             if ok {
                 pages = pages.max(vertices[tri[0] as usize].page + 1);
                 triangles.push(tri);
+                faces.push(f as u32);
             } else {
                 unpacked += 1;
             }
@@ -149,12 +169,13 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
             instance: i,
             vertices,
             triangles,
+            faces,
         });
     }
     let placed: usize = out.iter().map(|i| i.triangles.len()).sum();
     if placed == 0 && unpacked > 0 {
         bail!(
-            "xatlas placed none of the {unpacked} triangles in the atlas (try a lower --texel-density or a larger --page-size)"
+            "xatlas placed none of the {unpacked} triangles in the atlas (charts smaller than a texel need a higher --texel-density; charts larger than a page, a larger --page-size)"
         );
     }
     if unpacked > 0 {
@@ -196,6 +217,7 @@ fn keep_uvs(scene: &Scene, opts: &UnwrapOptions) -> Result<Atlas> {
             instance: i,
             vertices,
             triangles: inst.triangles.clone(),
+            faces: (0..inst.triangles.len() as u32).collect(),
         });
     }
     Ok(Atlas {

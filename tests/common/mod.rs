@@ -310,6 +310,8 @@ pub fn job(input: &Path, out: &Path) -> Job {
 
 /// Texel values with their sample positions, without writing anything.
 pub struct Result_ {
+    /// "cpu" or "gpu", for messages.
+    pub backend: &'static str,
     pub samples: Vec<Sample>,
     pub texels: Vec<Texel>,
     pub values: Vec<[f32; 3]>,
@@ -321,6 +323,11 @@ pub fn bake_in_memory(job: &Job) -> Result_ {
     let mut p = pipeline::prepare(job).unwrap();
     let b = pipeline::bake_prepared(&mut p, job.backend, false).unwrap();
     Result_ {
+        backend: if job.backend == BackendChoice::Gpu {
+            "gpu"
+        } else {
+            "cpu"
+        },
         samples: b.samples.samples,
         texels: b.samples.texels,
         values: b.texel_values,
@@ -342,6 +349,30 @@ pub fn point_over_plane(i: f32, light: Vec3, p: Vec3) -> f32 {
     i * (dv.y / d2.sqrt()) / d2
 }
 
+/// Segment p→q against an axis-aligned box (slab test), for the umbra reference.
+pub fn segment_hits_box(p: Vec3, q: Vec3, lo: Vec3, hi: Vec3) -> bool {
+    let d = q - p;
+    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    for a in 0..3 {
+        if d[a].abs() < 1e-12 {
+            if p[a] < lo[a] || p[a] > hi[a] {
+                return false;
+            }
+            continue;
+        }
+        let (mut ta, mut tb) = ((lo[a] - p[a]) / d[a], (hi[a] - p[a]) / d[a]);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        t0 = t0.max(ta);
+        t1 = t1.min(tb);
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
+}
+
 pub fn rel(a: f32, b: f32) -> f32 {
     if a == b {
         0.0
@@ -352,4 +383,139 @@ pub fn rel(a: f32, b: f32) -> f32 {
 
 pub fn lumel_bin() -> &'static str {
     env!("CARGO_BIN_EXE_lumel")
+}
+
+/// Is a GPU adapter (lavapipe counts) present? Without one a notice is printed and GPU checks
+/// pass — unless LUMEL_REQUIRE_GPU=1 (set by .ci/run), where a missing adapter fails the test.
+pub fn gpu_available() -> bool {
+    static FOUND: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    let found = FOUND.get_or_init(|| {
+        unsafe_set_runtime_dir();
+        lumel::bake::gpu::GpuBackend::new(true)
+            .map(|_| ())
+            .map_err(|e| format!("{e:#}"))
+    });
+    match found {
+        Ok(()) => true,
+        Err(e) => {
+            assert!(
+                std::env::var("LUMEL_REQUIRE_GPU").is_err(),
+                "LUMEL_REQUIRE_GPU is set but: {e}"
+            );
+            eprintln!("notice: no GPU adapter ({e}); GPU checks skipped");
+            false
+        }
+    }
+}
+
+pub fn unsafe_set_runtime_dir() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        // Silences a harmless Mesa warning; tests are single-purpose processes.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir()) };
+    }
+}
+
+/// Bake `job` on both backends and compare texel for texel: ≤ 1e-4 relative on ≥ 99.9 % of
+/// texels, every other texel beside a shadow edge, median ≤ 1e-6. Needs an adapter.
+pub fn compare(job: &Job) -> (Result_, Result_) {
+    let path = &job.input;
+    let mut j = job.clone();
+    j.backend = BackendChoice::Cpu;
+    let cpu = bake_in_memory(&j);
+    j.backend = BackendChoice::Gpu;
+    let gpu = bake_in_memory(&j);
+    assert_eq!(cpu.texels.len(), gpu.texels.len());
+    let mut diffs: Vec<f32> = cpu
+        .values
+        .iter()
+        .zip(&gpu.values)
+        .map(|(a, b)| {
+            (0..3)
+                .map(|c| {
+                    let scale = a[c].abs().max(b[c].abs()).max(1e-30);
+                    if a[c] == b[c] {
+                        0.0
+                    } else {
+                        (a[c] - b[c]).abs() / scale
+                    }
+                })
+                .fold(0.0, f32::max)
+        })
+        .collect();
+    // Texels where some light is (partly) blocked, on either backend, judged against an
+    // unshadowed CPU bake of the same samples.
+    let mut p = lumel::pipeline::prepare(&j).unwrap();
+    for l in &mut p.plan.light_data {
+        l.flags &= !lumel::lights::FLAG_CASTS_SHADOWS;
+    }
+    p.plan.variant.shadows = false;
+    let unsh = lumel::pipeline::bake_prepared(&mut p, BackendChoice::Cpu, false)
+        .unwrap()
+        .texel_values;
+    let at: std::collections::HashMap<(u32, u32, u32), usize> = cpu
+        .texels
+        .iter()
+        .enumerate()
+        .map(|(i, t)| ((t.page, t.x, t.y), i))
+        .collect();
+    let shadowed = |i: usize| {
+        (0..3).any(|c| unsh[i][c] - cpu.values[i][c].min(gpu.values[i][c]) > 1e-4 * unsh[i][c])
+    };
+    let mut off_edge = 0;
+    for (i, &dv) in diffs.iter().enumerate() {
+        if dv <= 1e-4 {
+            continue;
+        }
+        let t = &cpu.texels[i];
+        let near_shadow = (-1i64..=1).any(|dy| {
+            (-1i64..=1).any(|dx| {
+                let key = (t.page, (t.x as i64 + dx) as u32, (t.y as i64 + dy) as u32);
+                at.get(&key).is_some_and(|&k| shadowed(k))
+            })
+        });
+        if !near_shadow {
+            off_edge += 1;
+        }
+    }
+    assert_eq!(
+        off_edge,
+        0,
+        "{}: {off_edge} texels differ by more than 1e-4 away from any shadow edge",
+        path.display()
+    );
+    diffs.sort_by(f32::total_cmp);
+    let bad = diffs.iter().filter(|&&x| x > 1e-4).count();
+    let median = diffs[diffs.len() / 2];
+    // Shadow edges are a thin set: at most 0.1 % of texels (the bound).
+    assert!(
+        (bad as f64) <= 1e-3 * diffs.len() as f64,
+        "{}: {bad} of {} texels differ by more than 1e-4 (max {})",
+        path.display(),
+        diffs.len(),
+        diffs.last().unwrap()
+    );
+    eprintln!(
+        "{}: {bad} of {} texels beyond 1e-4, all at shadow edges; median {median:e}",
+        path.display(),
+        diffs.len()
+    );
+    assert!(median <= 1e-6, "median relative difference {median}");
+    assert_eq!(
+        cpu.counters.light_evaluations,
+        gpu.counters.light_evaluations
+    );
+    (cpu, gpu)
+}
+
+/// Bake `job` on the CPU and, where an adapter exists, on the GPU — compared texel for texel by
+/// [`compare`] — so a test's analytic checks run on every backend present.
+pub fn bake_each(job: &Job) -> Vec<Result_> {
+    if gpu_available() {
+        let (c, g) = compare(job);
+        vec![c, g]
+    } else {
+        let mut j = job.clone();
+        j.backend = BackendChoice::Cpu;
+        vec![bake_in_memory(&j)]
+    }
 }

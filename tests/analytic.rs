@@ -1,4 +1,6 @@
-//! The CPU baker against analytic answers (DESIGN.md, "References for tests").
+//! The baker against analytic answers (DESIGN.md, "References for tests"), on the CPU backend and,
+//! where a Vulkan adapter exists (lavapipe in CI), on the GPU backend too: `bake_each` bakes on
+//! both, compares them texel for texel, and every analytic check below runs on each result.
 
 mod common;
 use common::*;
@@ -19,20 +21,21 @@ fn point_light_physical_falloff_is_inverse_square_cosine() {
     );
     let path = d.join("floor.gltf");
     s.write_gltf(&path);
-    let r = bake_in_memory(&job(&path, &d));
-    assert!(r.texels.len() > 900, "{} texels", r.texels.len());
-    let mut worst = 0.0f32;
-    for (t, v) in r.texels.iter().zip(&r.values) {
-        let p = Vec3::from(sample_of(&r, t).position);
-        let e = point_over_plane(i, lp, p);
-        worst = worst
-            .max(rel(v[0], e))
-            .max(rel(v[1], 0.5 * e))
-            .max(rel(v[2], 0.25 * e));
+    for r in bake_each(&job(&path, &d)) {
+        assert!(r.texels.len() > 900, "{} texels", r.texels.len());
+        let mut worst = 0.0f32;
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let p = Vec3::from(sample_of(&r, t).position);
+            let e = point_over_plane(i, lp, p);
+            worst = worst
+                .max(rel(v[0], e))
+                .max(rel(v[1], 0.5 * e))
+                .max(rel(v[2], 0.25 * e));
+        }
+        assert!(worst < 1e-4, "{}: worst relative error {worst}", r.backend);
+        // One plane: nothing can occlude, so no rays.
+        assert_eq!(r.counters.shadow_rays, 0);
     }
-    assert!(worst < 1e-4, "worst relative error {worst}");
-    // One plane: nothing can occlude, so no rays.
-    assert_eq!(r.counters.shadow_rays, 0);
 }
 
 /// The Phong polynomial, ambient, K_a and K_d together.
@@ -55,21 +58,22 @@ fn phong_polynomial_with_ambient_and_material_coefficients() {
     );
     let path = d.join("phong.gltf");
     s.write_gltf(&path);
-    let r = bake_in_memory(&job(&path, &d));
-    let mut worst = 0.0f32;
-    for (t, v) in r.texels.iter().zip(&r.values) {
-        let p = Vec3::from(sample_of(&r, t).position);
-        let dist = (lp - p).length();
-        let fatt = (1.0 / (c[0] + c[1] * dist + c[2] * dist * dist)).min(1.0);
-        let ndotl = (lp - p).normalize().y;
-        let kd = [0.8, 0.6, 0.4];
-        let amb = [0.1, 0.2, 0.3];
-        for ch in 0..3 {
-            let e = amb[ch] * 0.5 + fatt * 2.0 * kd[ch] * ndotl;
-            worst = worst.max(rel(v[ch], e));
+    for r in bake_each(&job(&path, &d)) {
+        let mut worst = 0.0f32;
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let p = Vec3::from(sample_of(&r, t).position);
+            let dist = (lp - p).length();
+            let fatt = (1.0 / (c[0] + c[1] * dist + c[2] * dist * dist)).min(1.0);
+            let ndotl = (lp - p).normalize().y;
+            let kd = [0.8, 0.6, 0.4];
+            let amb = [0.1, 0.2, 0.3];
+            for ch in 0..3 {
+                let e = amb[ch] * 0.5 + fatt * 2.0 * kd[ch] * ndotl;
+                worst = worst.max(rel(v[ch], e));
+            }
         }
+        assert!(worst < 1e-4, "{}: worst relative error {worst}", r.backend);
     }
-    assert!(worst < 1e-4, "worst relative error {worst}");
 }
 
 /// A spot light across its cone edge: a² ramp between inner and outer angle, zero outside.
@@ -87,33 +91,34 @@ fn spot_light_across_its_cone_edge() {
     );
     let path = d.join("spot.gltf");
     s.write_gltf(&path);
-    let r = bake_in_memory(&job(&path, &d));
-    let (mut inside, mut ramp, mut outside) = (0, 0, 0);
-    let mut worst = 0.0f32;
-    for (t, v) in r.texels.iter().zip(&r.values) {
-        let p = Vec3::from(sample_of(&r, t).position);
-        let dv = lp - p;
-        let d2 = dv.length_squared();
-        let l = dv / d2.sqrt();
-        let cos_axis = l.y; // angle between -L and the axis (down)
-        let a = ((cos_axis - outer.cos()) / (inner.cos() - outer.cos())).clamp(0.0, 1.0);
-        let e = 5.0 * a * a * l.y / d2;
-        if a == 1.0 {
-            inside += 1;
-        } else if a > 0.0 {
-            ramp += 1;
-        } else {
-            outside += 1;
-            assert_eq!(v[0], 0.0, "light outside the cone at {p}");
-            continue;
+    for r in bake_each(&job(&path, &d)) {
+        let (mut inside, mut ramp, mut outside) = (0, 0, 0);
+        let mut worst = 0.0f32;
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let p = Vec3::from(sample_of(&r, t).position);
+            let dv = lp - p;
+            let d2 = dv.length_squared();
+            let l = dv / d2.sqrt();
+            let cos_axis = l.y; // angle between -L and the axis (down)
+            let a = ((cos_axis - outer.cos()) / (inner.cos() - outer.cos())).clamp(0.0, 1.0);
+            let e = 5.0 * a * a * l.y / d2;
+            if a == 1.0 {
+                inside += 1;
+            } else if a > 0.0 {
+                ramp += 1;
+            } else {
+                outside += 1;
+                assert_eq!(v[0], 0.0, "{}: light outside the cone at {p}", r.backend);
+                continue;
+            }
+            worst = worst.max(rel(v[0], e));
         }
-        worst = worst.max(rel(v[0], e));
+        assert!(
+            inside > 50 && ramp > 50 && outside > 50,
+            "{inside} {ramp} {outside}"
+        );
+        assert!(worst < 1e-4, "{}: worst relative error {worst}", r.backend);
     }
-    assert!(
-        inside > 50 && ramp > 50 && outside > 50,
-        "{inside} {ramp} {outside}"
-    );
-    assert!(worst < 1e-4, "worst relative error {worst}");
 }
 
 /// A directional light 80° from the normal: E = I·cos 80° everywhere, no attenuation.
@@ -131,37 +136,14 @@ fn directional_light_at_eighty_degrees() {
     );
     let path = d.join("dir.gltf");
     s.write_gltf(&path);
-    let r = bake_in_memory(&job(&path, &d));
-    let e = 3.0 * theta.cos();
-    for v in &r.values {
-        assert!(rel(v[0], e) < 1e-4, "{} vs {e}", v[0]);
+    for r in bake_each(&job(&path, &d)) {
+        let e = 3.0 * theta.cos();
+        for v in &r.values {
+            assert!(rel(v[0], e) < 1e-4, "{}: {} vs {e}", r.backend, v[0]);
+        }
+        let skipped: Vec<_> = r.plan.skipped.iter().map(|e| e.effect.as_str()).collect();
+        assert!(skipped.contains(&"distance_attenuation"));
     }
-    let skipped: Vec<_> = r.plan.skipped.iter().map(|e| e.effect.as_str()).collect();
-    assert!(skipped.contains(&"distance_attenuation"));
-}
-
-/// Segment p→q against an axis-aligned box (slab test), for the umbra reference.
-fn segment_hits_box(p: Vec3, q: Vec3, lo: Vec3, hi: Vec3) -> bool {
-    let d = q - p;
-    let (mut t0, mut t1) = (0.0f32, 1.0f32);
-    for a in 0..3 {
-        if d[a].abs() < 1e-12 {
-            if p[a] < lo[a] || p[a] > hi[a] {
-                return false;
-            }
-            continue;
-        }
-        let (mut ta, mut tb) = ((lo[a] - p[a]) / d[a], (hi[a] - p[a]) / d[a]);
-        if ta > tb {
-            std::mem::swap(&mut ta, &mut tb);
-        }
-        t0 = t0.max(ta);
-        t1 = t1.min(tb);
-        if t0 > t1 {
-            return false;
-        }
-    }
-    true
 }
 
 /// A box on a floor under a point light: umbra texels dark, lit texels exact. Texels whose
@@ -177,33 +159,34 @@ fn box_on_floor_umbra_is_exact_geometry() {
     s.light(json!({"type": "point", "intensity": 20.0}), lp, None);
     let path = d.join("box.gltf");
     s.write_gltf(&path);
-    let r = bake_in_memory(&job(&path, &d));
-    assert!(r.counters.shadow_rays > 0);
-    let (mut dark, mut lit, mut wrong) = (0, 0, 0);
-    for (t, v) in r.texels.iter().zip(&r.values) {
-        let sm = sample_of(&r, t);
-        let p = Vec3::from(sm.position);
-        if p.y.abs() > 1e-6 || (p.x.abs() <= 0.5 && p.z.abs() <= 0.5) {
-            continue; // box faces, or floor under the box
-        }
-        // Shrink/grow the box slightly: only unambiguous texels are judged.
-        let shadow_in = segment_hits_box(p, lp, lo + 0.01, hi - 0.01);
-        let shadow_out = segment_hits_box(p, lp, lo - 0.01, hi + 0.01);
-        let e = point_over_plane(20.0, lp, p);
-        if shadow_in {
-            dark += 1;
-            if v[0] != 0.0 {
-                wrong += 1;
+    for r in bake_each(&job(&path, &d)) {
+        assert!(r.counters.shadow_rays > 0);
+        let (mut dark, mut lit, mut wrong) = (0, 0, 0);
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let sm = sample_of(&r, t);
+            let p = Vec3::from(sm.position);
+            if p.y.abs() > 1e-6 || (p.x.abs() <= 0.5 && p.z.abs() <= 0.5) {
+                continue; // box faces, or floor under the box
             }
-        } else if !shadow_out {
-            lit += 1;
-            if rel(v[0], e) > 1e-4 {
-                wrong += 1;
+            // Shrink/grow the box slightly: only unambiguous texels are judged.
+            let shadow_in = segment_hits_box(p, lp, lo + 0.01, hi - 0.01);
+            let shadow_out = segment_hits_box(p, lp, lo - 0.01, hi + 0.01);
+            let e = point_over_plane(20.0, lp, p);
+            if shadow_in {
+                dark += 1;
+                if v[0] != 0.0 {
+                    wrong += 1;
+                }
+            } else if !shadow_out {
+                lit += 1;
+                if rel(v[0], e) > 1e-4 {
+                    wrong += 1;
+                }
             }
         }
+        assert!(dark > 20 && lit > 500, "{dark} dark, {lit} lit");
+        assert_eq!(wrong, 0, "{}: {wrong} texels off", r.backend);
     }
-    assert!(dark > 20 && lit > 500, "{dark} dark, {lit} lit");
-    assert_eq!(wrong, 0, "{wrong} texels off");
 }
 
 /// A mirrored instance (negative scale) of a mesh without normals is lit like its mirror image:
@@ -224,28 +207,29 @@ fn mirrored_instance_is_lit_like_its_mirror_image() {
     s.light(json!({"type": "point", "intensity": 4.0}), lp, None);
     let path = d.join("mirror.gltf");
     s.write_gltf(&path);
-    let r = bake_in_memory(&job(&path, &d));
-    let (mut left, mut right) = ((0.0f64, 0), (0.0f64, 0));
-    for (t, v) in r.texels.iter().zip(&r.values) {
-        let sm = sample_of(&r, t);
-        let p = Vec3::from(sm.position);
+    for r in bake_each(&job(&path, &d)) {
+        let (mut left, mut right) = ((0.0f64, 0), (0.0f64, 0));
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let sm = sample_of(&r, t);
+            let p = Vec3::from(sm.position);
+            assert!(
+                Vec3::from(sm.normal).y > 0.999,
+                "normal {:?} at {p}",
+                sm.normal
+            );
+            let e = point_over_plane(4.0, lp, p);
+            assert!(rel(v[0], e) < 1e-4);
+            let side = if p.x < 0.0 { &mut left } else { &mut right };
+            side.0 += v[0] as f64;
+            side.1 += 1;
+        }
+        // Same mean irradiance over each instance's texels.
+        let (l, r) = (left.0 / left.1 as f64, right.0 / right.1 as f64);
         assert!(
-            Vec3::from(sm.normal).y > 0.999,
-            "normal {:?} at {p}",
-            sm.normal
+            left.1 > 50 && right.1 > 50 && (l - r).abs() / r < 0.05,
+            "{left:?} vs {right:?}"
         );
-        let e = point_over_plane(4.0, lp, p);
-        assert!(rel(v[0], e) < 1e-4);
-        let side = if p.x < 0.0 { &mut left } else { &mut right };
-        side.0 += v[0] as f64;
-        side.1 += 1;
     }
-    // Same mean irradiance over each instance's texels.
-    let (l, r) = (left.0 / left.1 as f64, right.0 / right.1 as f64);
-    assert!(
-        left.1 > 50 && right.1 > 50 && (l - r).abs() / r < 0.05,
-        "{left:?} vs {right:?}"
-    );
 }
 
 /// Strip and fan primitives bake the same floor as a triangle list.
@@ -262,18 +246,19 @@ fn strip_and_fan_primitives() {
         s.light(json!({"type": "point", "intensity": 1.0}), lp, None);
         let path = d.join(format!("mode{mode}.gltf"));
         s.write_gltf(&path);
-        let r = bake_in_memory(&job(&path, &d));
-        assert!(
-            r.texels.len() > 200,
-            "mode {mode}: {} texels",
-            r.texels.len()
-        );
-        for (t, v) in r.texels.iter().zip(&r.values) {
-            let p = Vec3::from(sample_of(&r, t).position);
+        for r in bake_each(&job(&path, &d)) {
             assert!(
-                rel(v[0], point_over_plane(1.0, lp, p)) < 1e-4,
-                "mode {mode}"
+                r.texels.len() > 200,
+                "mode {mode}: {} texels",
+                r.texels.len()
             );
+            for (t, v) in r.texels.iter().zip(&r.values) {
+                let p = Vec3::from(sample_of(&r, t).position);
+                assert!(
+                    rel(v[0], point_over_plane(1.0, lp, p)) < 1e-4,
+                    "mode {mode}"
+                );
+            }
         }
     }
 }
@@ -314,9 +299,10 @@ fn lights_sidecar_adds_lights_and_ambient() {
     .unwrap();
     let mut j = job(&path, &d);
     j.lights = Some(side.clone());
-    let r = bake_in_memory(&j);
-    for v in &r.values {
-        assert!(rel(v[0], 2.5) < 1e-6, "{}", v[0]);
+    for r in bake_each(&j) {
+        for v in &r.values {
+            assert!(rel(v[0], 2.5) < 1e-6, "{}: {}", r.backend, v[0]);
+        }
     }
     std::fs::write(
         &side,
