@@ -10,7 +10,7 @@ use super::extras::{self, bool_of, f32_of, rgb_of};
 use super::{Material, MeshInstance, Scene};
 use crate::lights::{Falloff, Light, LightKind};
 use anyhow::{Context, Result, anyhow, bail};
-use glam::{Mat3, Mat4, Vec2, Vec3};
+use glam::{DMat4, DVec3, Mat3, Vec2, Vec3};
 use gltf::json::validation::Validate;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -128,15 +128,37 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
         raw: &raw,
         buffers: &buffers,
         instances: Vec::new(),
+        world_positions: Vec::new(),
         lights: Vec::new(),
+        light_positions: Vec::new(),
         warnings: &mut warnings,
         default_material,
     };
     for node in scene.nodes() {
-        ctx.node(&node, Mat4::IDENTITY, Inherit::default(), 0)?;
+        ctx.node(&node, DMat4::IDENTITY, Inherit::default(), 0)?;
     }
     let mut instances = ctx.instances;
-    let lights = ctx.lights;
+    let mut lights = ctx.lights;
+
+    // Work relative to the centre of the geometry, computed in f64: a level placed 100 km from
+    // its file's origin keeps the precision it has at the origin (f32 spacing at 1e5 m is 8 mm),
+    // and bakes bit-identically to the same level at the origin.
+    let (mut wlo, mut whi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    for p in ctx.world_positions.iter().flatten() {
+        wlo = wlo.min(*p);
+        whi = whi.max(*p);
+    }
+    let origin = if wlo.is_finite() && whi.is_finite() {
+        (wlo + whi) * 0.5
+    } else {
+        DVec3::ZERO
+    };
+    for (inst, world) in instances.iter_mut().zip(&ctx.world_positions) {
+        inst.positions = world.iter().map(|p| (*p - origin).as_vec3()).collect();
+    }
+    for (l, p) in lights.iter_mut().zip(&ctx.light_positions) {
+        l.position = (*p - origin).as_vec3();
+    }
 
     // Bounds over everything, then drop triangles below f32 resolution at this scale.
     let mut lo = Vec3::splat(f32::INFINITY);
@@ -183,6 +205,7 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
         lights,
         ambient,
         texel_density,
+        origin,
         bounds_min: lo,
         bounds_max: hi,
         degenerate_dropped: dropped,
@@ -330,7 +353,10 @@ struct Walk<'a> {
     raw: &'a Value,
     buffers: &'a [Vec<u8>],
     instances: Vec<MeshInstance>,
+    /// World positions in f64, per instance, until the scene's origin is known.
+    world_positions: Vec<Vec<DVec3>>,
     lights: Vec<Light>,
+    light_positions: Vec<DVec3>,
     warnings: &'a mut Vec<String>,
     default_material: u32,
 }
@@ -339,7 +365,7 @@ impl Walk<'_> {
     fn node(
         &mut self,
         node: &gltf::Node,
-        parent: Mat4,
+        parent: DMat4,
         inherit: Inherit,
         depth: usize,
     ) -> Result<()> {
@@ -349,7 +375,7 @@ impl Walk<'_> {
                 node.index()
             );
         }
-        let local = Mat4::from_cols_array_2d(&node.transform().matrix());
+        let local = DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
         let world = parent * local;
         let what = format!(
             "node {} ({})",
@@ -393,9 +419,10 @@ impl Walk<'_> {
                 .pointer("/extensions/KHR_lights_punctual/lights")
                 .and_then(|l| l.get(light.index()))
                 .ok_or_else(|| anyhow!("{what}: light {} does not exist", light.index()))?;
-            let position = world.transform_point3(Vec3::ZERO);
+            let position = world.transform_point3(DVec3::ZERO);
             let direction = world
-                .transform_vector3(Vec3::NEG_Z)
+                .transform_vector3(DVec3::NEG_Z)
+                .as_vec3()
                 .normalize_or(Vec3::NEG_Z);
             let lname = format!(
                 "light {} ({})",
@@ -405,10 +432,11 @@ impl Walk<'_> {
             self.lights.push(parse_light(
                 lraw,
                 &lname,
-                position,
+                position.as_vec3(),
                 direction,
                 self.warnings,
             )?);
+            self.light_positions.push(position);
         }
         for child in node.children() {
             self.node(&child, world, inh, depth + 1)?;
@@ -421,7 +449,7 @@ impl Walk<'_> {
         node: &gltf::Node,
         mesh: &gltf::Mesh,
         prim: &gltf::Primitive,
-        world: Mat4,
+        world: DMat4,
         inh: Inherit,
     ) -> Result<()> {
         use gltf::mesh::Mode;
@@ -480,17 +508,19 @@ impl Walk<'_> {
                 .map(|i| [indices[0], indices[i], indices[i + 1]])
                 .collect(),
         };
-        let m3 = Mat3::from_mat4(world);
+        let m3 = Mat3::from_mat4(world.as_mat4());
         if m3.determinant() < 0.0 {
             // A mirroring transform turns counter-clockwise faces clockwise.
             for t in &mut tris {
                 t.swap(1, 2);
             }
         }
-        let positions: Vec<Vec3> = p
+        let world_positions: Vec<DVec3> = p
             .chunks_exact(3)
-            .map(|c| world.transform_point3(Vec3::new(c[0], c[1], c[2])))
+            .map(|c| world.transform_point3(DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)))
             .collect();
+        // Rebased onto the scene's origin once every instance is known (see `load_bytes`).
+        let positions: Vec<Vec3> = Vec::new();
         let normal_m = m3.inverse().transpose();
         let normals: Vec<Vec3> = match prim.get(&gltf::Semantic::Normals) {
             Some(acc) => {
@@ -548,6 +578,7 @@ impl Walk<'_> {
             cast_shadows: inh.cast_shadows,
             texel_density: inh.texel_density,
         });
+        self.world_positions.push(world_positions);
         Ok(())
     }
 }

@@ -67,7 +67,10 @@ pub struct Scene {
     /// I_a; `None` means no ambient pass.
     pub ambient: Option<Vec3>,
     pub texel_density: Option<f32>,
-    /// World bounding box.
+    /// Where the scene's coordinates are measured from, in the file's world space (the centre of
+    /// its geometry, in f64): every position here is world − origin.
+    pub origin: glam::DVec3,
+    /// Bounding box (relative to `origin`).
     pub bounds_min: Vec3,
     pub bounds_max: Vec3,
     pub degenerate_dropped: usize,

@@ -45,8 +45,12 @@ pub fn apply_value(scene: &mut Scene, v: &Value) -> Result<()> {
     for (i, l) in lights.iter().enumerate() {
         let what = format!("lights[{i}]");
         let kind = l.get("type").and_then(Value::as_str).unwrap_or("");
+        // Given in the file's world space; the scene's coordinates are relative to its origin.
         let position = match l.get("position") {
-            Some(p) => Vec3::from(vec3_of(p, &what, "position")?),
+            Some(p) => {
+                let p = vec3_of(p, &what, "position")?;
+                (glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) - scene.origin).as_vec3()
+            }
             None if kind == "directional" => Vec3::ZERO,
             None => bail!("{what}: a {kind} light needs a position"),
         };

@@ -319,9 +319,16 @@ pub struct Result_ {
     pub plan: lumel::plan::EffectPlan,
 }
 
+/// Bake without writing. Sample positions come back in the file's world space (the bake works
+/// relative to `Scene::origin`), so tests state geometry as they built it.
 pub fn bake_in_memory(job: &Job) -> Result_ {
     let mut p = pipeline::prepare(job).unwrap();
-    let b = pipeline::bake_prepared(&mut p, job.backend, false).unwrap();
+    let mut b = pipeline::bake_prepared(&mut p, job.backend, false).unwrap();
+    let o = p.scene.origin;
+    for s in &mut b.samples.samples {
+        let w = Vec3::from(s.position).as_dvec3() + o;
+        s.position = w.as_vec3().to_array();
+    }
     Result_ {
         backend: if job.backend == BackendChoice::Gpu {
             "gpu"
