@@ -19,7 +19,7 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         progress: false,
     };
     let p = pipeline::prepare(&job)?;
-    let samples = crate::raster::rasterize(&p.scene, &p.atlas, p.settings.samples);
+    let (samples, dropped, _) = pipeline::texel_samples(&p);
     let tiles =
         crate::plan::light_tiles(&samples.samples, &p.plan.light_data, p.settings.cull_lights);
     // Expected work: every (sample, light) pair in the tile lists, minus none (range culling in
@@ -50,6 +50,7 @@ pub fn run(args: &InspectArgs) -> Result<()> {
             "pages": p.atlas.pages,
             "texels": samples.texels.len(),
             "samples": samples.samples.len(),
+            "invalid_texels": dropped.texels,
             "light_evaluations_max": pairs,
             "shadow_rays_max": rays,
         },

@@ -18,6 +18,7 @@ pub mod raster;
 pub mod scene;
 pub mod settings;
 pub mod unwrap;
+pub mod validity;
 
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 /// Version and the git commit it was built from (`lumel --version`).

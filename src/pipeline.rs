@@ -9,7 +9,7 @@ use crate::raster::{self, Samples};
 use crate::scene::{self, Scene};
 use crate::settings::{BackendChoice, Overrides, Quality, Settings};
 use crate::unwrap::{self, Atlas};
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -97,6 +97,8 @@ pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
 /// Texels a level gets at least, and at most, when nobody chose its texel density.
 const AUTO_MIN_PAGES: f64 = 0.25;
 const AUTO_MAX_PAGES: f64 = 64.0;
+/// The most pages a bake may need (estimated from area × density²) before it is refused.
+pub const MAX_PAGES: f64 = 1024.0;
 
 /// The presets' densities are texels per metre, right for levels in metres. A 7 mm CAD part
 /// would get under one texel (xatlas then places nothing), a 50 km terrain thousands of pages:
@@ -139,6 +141,30 @@ pub fn prepare(job: &Job) -> Result<Prepared> {
         padding: settings.padding,
         keep_uvs: settings.keep_uvs,
     };
+    // A density far too high for the level (or a level far larger than its author meant)
+    // would have xatlas pack thousands of pages for minutes: refuse it up front.
+    let texels = scene.baked_area(settings.texel_density) * (settings.texel_density as f64).powi(2);
+    let pages = texels / (settings.page_size as f64).powi(2);
+    if pages > MAX_PAGES {
+        bail!(
+            "{}: {:.0} m² of baked surface at {} texels/m needs about {pages:.0} pages of {}² (more than {MAX_PAGES}); lower --texel-density or raise --page-size",
+            job.input.display(),
+            scene.baked_area(settings.texel_density),
+            settings.texel_density,
+            settings.page_size
+        );
+    }
+    // Texel coordinates must stay well inside f32's exact-integer range (2²⁴), or xatlas's
+    // rasteriser (and our UVs) lose whole texels — and at inf, xatlas never returns.
+    let span = scene.diagonal() as f64 * settings.texel_density as f64;
+    if !span.is_finite() || span > 1e7 {
+        bail!(
+            "{}: the level spans {:.3e} m; at {} texels/m that is {span:.3e} texels, beyond what f32 lightmap coordinates resolve (1e7); lower --texel-density or split the level",
+            job.input.display(),
+            scene.diagonal(),
+            settings.texel_density
+        );
+    }
     let unwrap_key = unwrap::cache::key(&scene, &opts);
     let cached = std::fs::read(unwrap_cache_path(job))
         .ok()
@@ -228,6 +254,42 @@ pub struct Baked {
     pub counters: bake::Counters,
     pub backend_name: String,
     pub adapter: String,
+    /// Samples and texels dropped as inside geometry (`validity`).
+    pub dropped: crate::validity::Dropped,
+}
+
+/// Texel samples with those inside closed geometry dropped (raster, then validity) — what
+/// the bake evaluates, and what `lumel inspect` counts.
+pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped, f64) {
+    let mut samples = if p.trace_samples {
+        raster::rasterize_traced(&p.scene, &p.atlas, p.settings.samples)
+    } else {
+        raster::rasterize(&p.scene, &p.atlas, p.settings.samples)
+    };
+    let t = Instant::now();
+    // Probed against every triangle, not only shadow casters.
+    let all_tris: Vec<[glam::Vec3; 3]> = p
+        .scene
+        .instances
+        .iter()
+        .flat_map(|i| {
+            i.triangles
+                .iter()
+                .map(move |t| t.map(|k| i.positions[k as usize]))
+        })
+        .collect();
+    let probe = Occluders::build(
+        &all_tris,
+        crate::bvh::Layout::CwBvh,
+        crate::bvh::BuildQuality::Fast,
+    );
+    let dropped = crate::validity::drop_invalid(
+        &mut samples,
+        &probe,
+        1.0 / p.settings.texel_density,
+        p.scene.extent(),
+    );
+    (samples, dropped, t.elapsed().as_secs_f64())
 }
 
 /// bvh → raster → bake → post, on the backend `choice` names (`auto` re-bakes on the CPU when
@@ -254,13 +316,14 @@ pub fn bake_prepared_on(
         p.settings.bvh_quality,
     );
     p.timings.insert("bvh".into(), lap(&mut t));
-    let samples = if p.trace_samples {
-        raster::rasterize_traced(&p.scene, &p.atlas, p.settings.samples)
-    } else {
-        raster::rasterize(&p.scene, &p.atlas, p.settings.samples)
-    };
+    let (samples, dropped, validity_s) = texel_samples(p);
+    let raster_s = lap(&mut t);
+    p.timings.insert("validity".into(), validity_s);
+    p.timings.insert("raster".into(), raster_s - validity_s);
+
     let tiles = plan::light_tiles(&samples.samples, &p.plan.light_data, p.settings.cull_lights);
-    p.timings.insert("raster".into(), lap(&mut t));
+    p.timings
+        .insert("raster".into(), p.timings["raster"] + lap(&mut t));
 
     let mats = materials(&p.scene);
     let diag = p.scene.diagonal();
@@ -336,6 +399,7 @@ pub fn bake_prepared_on(
         counters: out.counters,
         backend_name: backend.name().to_string(),
         adapter: backend.adapter(),
+        dropped,
     })
 }
 
@@ -477,6 +541,8 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
             light_evaluations: baked.counters.light_evaluations,
             shadow_rays: baked.counters.shadow_rays,
             degenerate_triangles_dropped: p.scene.degenerate_dropped as u64,
+            invalid_samples: baked.dropped.samples,
+            invalid_texels: baked.dropped.texels,
         },
         timings_s: p.timings.clone(),
         warnings: p.scene.warnings.clone(),

@@ -373,10 +373,28 @@ fn inset(t: &[Vec2; 3], b: [f32; 3]) -> [f32; 3] {
     out.map(|x| x / s)
 }
 
+/// The point on the triangle at `b`, lifted towards the smooth surface the vertex normals
+/// describe (Hanika, "Hacking the Shadow Terminator", Ray Tracing Gems II ch. 4, 2021): each
+/// vertex's tangent plane is projected onto, below-plane offsets only, then blended by `b`. On
+/// a flat triangle (normals = face normal) the point does not move; on a coarse sphere it sits
+/// where the smooth sphere would be, so shadow rays towards a light the shading normal faces
+/// leave the faceted mesh instead of striking the neighbouring facet (dark terminator bands).
+fn shading_point(t: &UvTri, b: [f32; 3]) -> Vec3 {
+    let p = t.p[0] * b[0] + t.p[1] * b[1] + t.p[2] * b[2];
+    let mut out = Vec3::ZERO;
+    for ((v, n), w) in t.p.iter().zip(&t.n).zip(b) {
+        let mut d = p - *v;
+        let below = d.dot(*n).min(0.0);
+        d -= below * *n;
+        out += (*v + d) * w;
+    }
+    if out.is_finite() { out } else { p }
+}
+
 /// The sample at barycentrics `b` (moved inside the edges), and the barycentrics used.
 fn make_sample(t: &UvTri, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
     let b = inset(&t.uv, b);
-    let p = t.p[0] * b[0] + t.p[1] * b[1] + t.p[2] * b[2];
+    let p = shading_point(t, b);
     let ng = (t.p[1] - t.p[0])
         .cross(t.p[2] - t.p[0])
         .normalize_or(Vec3::Y);

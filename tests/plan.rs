@@ -191,7 +191,9 @@ fn cast_shadows_false_on_light_and_node() {
     // rays when light and receivers share a side.
     let mut s = SceneBuilder::default();
     s.add(floor(2.0, 0.0));
-    let b = s.mesh(boxm(Vec3::new(-0.4, -1.0, -0.4), Vec3::new(0.4, -0.2, 0.4)));
+    // (1 m below: further than validity's two-texel probes, which would call a surface facing
+    // the floor's back side from closer "inside").
+    let b = s.mesh(boxm(Vec3::new(-0.4, -2.0, -0.4), Vec3::new(0.4, -1.0, 0.4)));
     s.node(b, json!({"extras": {"lumel": {"cast_shadows": false}}}));
     s.light(json!({"type": "point", "intensity": 5.0}), lp, None);
     let pc = d.join("under.gltf");
@@ -202,7 +204,7 @@ fn cast_shadows_false_on_light_and_node() {
             .texels
             .iter()
             .zip(&r.values)
-            .filter(|(t, _)| (sample_of(&r, t).position[1] + 0.2).abs() < 1e-4)
+            .filter(|(t, _)| (sample_of(&r, t).position[1] + 1.0).abs() < 1e-4)
             .collect();
         assert!(top.len() > 10 && top.iter().all(|(_, v)| v[0] == 0.0));
     }

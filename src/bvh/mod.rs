@@ -169,6 +169,27 @@ impl Occluders {
     }
 }
 
+impl Occluders {
+    /// The nearest triangle hit in (0, tmax) and its distance, world units (CPU layouts).
+    pub fn closest(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<(f32, usize)> {
+        let (o, tm) = (origin * self.space, tmax * self.space);
+        let wr = WatertightRay::new(o.into(), dir.into(), tm);
+        let ray = Ray::new(o.into(), dir.into(), 0.0, tm);
+        let tris = &self.tris;
+        let test = |_: &Ray, i: usize| {
+            let t = &tris[i];
+            wr.intersect(t[0], t[1], t[2])
+        };
+        let mut hit = obvhs::ray::RayHit::none();
+        let found = match &self.tree {
+            Tree::Empty => false,
+            Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
+            Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
+        };
+        (found && hit.t < tm).then(|| (hit.t / self.space, hit.primitive_id as usize))
+    }
+}
+
 #[cfg(test)]
 mod bvh_test {
     use super::*;

@@ -40,6 +40,10 @@ pub struct Stats {
     pub light_evaluations: u64,
     pub shadow_rays: u64,
     pub degenerate_triangles_dropped: u64,
+    /// Samples inside closed geometry, dropped before the bake.
+    pub invalid_samples: u64,
+    /// Texels left with no valid sample (filled by dilation).
+    pub invalid_texels: u64,
 }
 
 #[derive(Clone, Debug, Serialize)]

@@ -55,6 +55,31 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
     // not geometry): a strict loader would refuse truck_town for EXT_texture_webp.
     let root = gltf.document.as_json();
     let mut errors = Vec::new();
+    // gltf-json's own primitive check indexes `accessors[POSITION]` unchecked (found by
+    // tests/fuzz.rs): refuse an out-of-range attribute or index accessor before it runs.
+    for (mi, m) in root.meshes.iter().enumerate() {
+        for (pi, p) in m.primitives.iter().enumerate() {
+            let refs = p
+                .attributes
+                .iter()
+                .map(|(k, v)| {
+                    let name = match k {
+                        gltf::json::validation::Checked::Valid(s) => s.to_string(),
+                        _ => "an attribute".to_string(),
+                    };
+                    (name, v.value())
+                })
+                .chain(p.indices.iter().map(|i| ("indices".to_string(), i.value())));
+            for (what, i) in refs {
+                if i >= root.accessors.len() {
+                    bail!(
+                        "mesh {mi} primitive {pi}: {what} names accessor {i}, but the file has {}",
+                        root.accessors.len()
+                    );
+                }
+            }
+        }
+    }
     root.validate(root, gltf::json::Path::new, &mut |p, e| {
         let p = p().to_string();
         // Texture and image references only matter to shading: a broken one (EXT_texture_webp
@@ -144,9 +169,16 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
     // its file's origin keeps the precision it has at the origin (f32 spacing at 1e5 m is 8 mm),
     // and bakes bit-identically to the same level at the origin.
     let (mut wlo, mut whi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-    for p in ctx.world_positions.iter().flatten() {
-        wlo = wlo.min(*p);
-        whi = whi.max(*p);
+    // Over the vertices triangles use: an unused vertex at 1e38 must not move the origin.
+    for (inst, world) in instances.iter().zip(&ctx.world_positions) {
+        for t in &inst.triangles {
+            for &k in t {
+                if let Some(p) = world.get(k as usize) {
+                    wlo = wlo.min(*p);
+                    whi = whi.max(*p);
+                }
+            }
+        }
     }
     let origin = if wlo.is_finite() && whi.is_finite() {
         (wlo + whi) * 0.5
@@ -375,7 +407,10 @@ impl Walk<'_> {
                 node.index()
             );
         }
-        let local = DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
+        let nraw = self.raw.get("nodes").and_then(|n| n.get(node.index()));
+        let local = local_transform_f64(nraw).unwrap_or_else(|| {
+            DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)))
+        });
         let world = parent * local;
         let what = format!(
             "node {} ({})",
@@ -386,7 +421,6 @@ impl Walk<'_> {
             bail!("{what}: transform is not finite");
         }
         let mut inh = inherit;
-        let nraw = self.raw.get("nodes").and_then(|n| n.get(node.index()));
         if let Some(x) = extras::lumel(nraw) {
             extras::check_keys(
                 x,
@@ -581,6 +615,43 @@ impl Walk<'_> {
         self.world_positions.push(world_positions);
         Ok(())
     }
+}
+
+/// A node's local transform read from the file's JSON in f64 (the gltf crate parses them as
+/// f32, which rounds a translation of 1e5 m to 8 mm). `None` if the JSON is not as expected.
+fn local_transform_f64(node: Option<&Value>) -> Option<DMat4> {
+    let node = node?;
+    let nums = |key: &str, n: usize| -> Option<Option<Vec<f64>>> {
+        match node.get(key) {
+            None => Some(None),
+            Some(Value::Array(a)) if a.len() == n => a
+                .iter()
+                .map(Value::as_f64)
+                .collect::<Option<Vec<f64>>>()
+                .map(Some),
+            Some(_) => None,
+        }
+    };
+    if let Some(m) = nums("matrix", 16)? {
+        let mut a = [0.0; 16];
+        a.copy_from_slice(&m);
+        return Some(DMat4::from_cols_array(&a));
+    }
+    let t = nums("translation", 3)?.unwrap_or(vec![0.0; 3]);
+    let r = nums("rotation", 4)?.unwrap_or(vec![0.0, 0.0, 0.0, 1.0]);
+    let s = nums("scale", 3)?.unwrap_or(vec![1.0; 3]);
+    let q = glam::DQuat::from_xyzw(r[0], r[1], r[2], r[3]);
+    // glTF requires unit quaternions; normalise what a writer rounded.
+    let q = if q.length() > 0.0 {
+        q.normalize()
+    } else {
+        glam::DQuat::IDENTITY
+    };
+    Some(DMat4::from_scale_rotation_translation(
+        DVec3::new(s[0], s[1], s[2]),
+        q,
+        DVec3::new(t[0], t[1], t[2]),
+    ))
 }
 
 /// Zero area, or so thin that its height is below f32 resolution at the scene's scale.

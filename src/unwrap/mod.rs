@@ -70,19 +70,44 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
     let mut atlas = xatlas_rs::Xatlas::new();
     // Keep the per-mesh buffers alive until Generate has copied them.
     let mut keep = Vec::new();
+    let mut used_vertices: Vec<Vec<u32>> = Vec::new();
     for &i in &baked {
         let inst = &scene.instances[i];
         // xatlas sees geometry in texel units (1 unit = 1 texel, a node's own density
         // included): its fixed epsilons (1e-4 for welding colocal vertices, FLT_EPSILON for
         // areas) then mean the same at every scene scale instead of collapsing a 7 mm part.
         let s = inst.texel_density.unwrap_or(opts.texel_density);
-        let pos: Vec<f32> = inst
-            .positions
+        // Rounded to 1/1024 texel (and normals to 2⁻²⁰): the same level at another scale
+        // then gives xatlas the same numbers, not ones that differ in the last bit and pack
+        // differently.
+        // Only the vertices triangles use: an unreferenced vertex far away (1e38) would
+        // become inf in texel units and stall xatlas's rasteriser. `used[k]` is the scene
+        // vertex behind xatlas's vertex k.
+        let mut remap = vec![u32::MAX; inst.positions.len()];
+        let mut used: Vec<u32> = Vec::new();
+        let idx: Vec<u32> = inst
+            .triangles
             .iter()
-            .flat_map(|p| (*p * s).to_array())
+            .flatten()
+            .map(|&k| {
+                if remap[k as usize] == u32::MAX {
+                    remap[k as usize] = used.len() as u32;
+                    used.push(k);
+                }
+                remap[k as usize]
+            })
             .collect();
-        let nrm: Vec<f32> = inst.normals.iter().flat_map(|n| n.to_array()).collect();
-        let idx: Vec<u32> = inst.triangles.iter().flatten().copied().collect();
+        let pos: Vec<f32> = used
+            .iter()
+            .flat_map(|&k| (inst.positions[k as usize] * s).to_array())
+            .map(|x| (x * 1024.0).round() / 1024.0)
+            .collect();
+        let nrm: Vec<f32> = used
+            .iter()
+            .flat_map(|&k| inst.normals[k as usize].to_array())
+            .map(|x| (x * 1_048_576.0).round() / 1_048_576.0)
+            .collect();
+        used_vertices.push(used);
         keep.push((pos, nrm, idx));
     }
     for (pos, nrm, idx) in &keep {
@@ -123,7 +148,7 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
     let mut out = Vec::new();
     let mut pages = 0u32;
     let mut unpacked = 0usize;
-    for (m, &i) in meshes.iter().zip(&baked) {
+    for ((m, &i), used) in meshes.iter().zip(&baked).zip(&used_vertices) {
         let inst = &scene.instances[i];
         if m.indices.len() != inst.triangles.len() * 3 {
             bail!(
@@ -137,7 +162,7 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
             .vertices
             .iter()
             .map(|v| UvVertex {
-                xref: v.xref,
+                xref: used.get(v.xref as usize).copied().unwrap_or(u32::MAX),
                 page: v.atlas_index,
                 uv: Vec2::new(v.uv[0], v.uv[1]),
             })
