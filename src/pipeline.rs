@@ -268,16 +268,7 @@ pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped, f64) {
     };
     let t = Instant::now();
     // Probed against every triangle, not only shadow casters.
-    let all_tris: Vec<[glam::Vec3; 3]> = p
-        .scene
-        .instances
-        .iter()
-        .flat_map(|i| {
-            i.triangles
-                .iter()
-                .map(move |t| t.map(|k| i.positions[k as usize]))
-        })
-        .collect();
+    let all_tris = plan::triangles(&p.scene, |_| true);
     let probe = Occluders::build(
         &all_tris,
         crate::bvh::Layout::CwBvh,

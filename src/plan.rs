@@ -6,7 +6,7 @@
 
 use crate::lights::{self, Falloff, LightData, LightKind};
 use crate::raster::Sample;
-use crate::scene::Scene;
+use crate::scene::{MeshInstance, Scene};
 use glam::Vec3;
 use obvhs::{BvhBuildParams, aabb::Aabb};
 use rayon::prelude::*;
@@ -61,10 +61,15 @@ pub struct EffectPlan {
 
 /// Occluding triangles in world space (nodes with `cast_shadows: false` excluded).
 pub fn occluder_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
+    triangles(scene, |i| i.cast_shadows)
+}
+
+/// The triangles of the instances `keep` accepts, in world space (instance, then triangle order).
+pub fn triangles(scene: &Scene, keep: impl Fn(&MeshInstance) -> bool) -> Vec<[Vec3; 3]> {
     scene
         .instances
         .iter()
-        .filter(|i| i.cast_shadows)
+        .filter(|i| keep(i))
         .flat_map(|i| {
             i.triangles
                 .iter()
@@ -73,43 +78,30 @@ pub fn occluder_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
         .collect()
 }
 
-/// Occluding triangles near a point, through an obvhs BVH over their boxes: the per-light range
-/// test costs O(log n + hits), not O(n), so a level with 1,000 lights and 1M triangles plans in
-/// moments.
-struct TriIndex {
+/// An obvhs BVH over boxes, asked which boxes meet a query box: per-light "occluders in range"
+/// and per-tile "lights in range" cost O(log n + hits), not O(n), so a level with 1,000 lights
+/// and 1M triangles plans and culls in moments.
+struct BoxIndex {
     tree: Option<obvhs::bvh2::Bvh2>,
 }
 
-impl TriIndex {
-    fn new(tris: &[[Vec3; 3]]) -> Self {
-        let boxes: Vec<Aabb> = tris
-            .iter()
-            .map(|t| {
-                Aabb::new(
-                    t[0].min(t[1]).min(t[2]).into(),
-                    t[0].max(t[1]).max(t[2]).into(),
-                )
-            })
-            .collect();
+impl BoxIndex {
+    fn new(boxes: &[Aabb]) -> Self {
         let tree = (!boxes.is_empty()).then(|| {
             let mut d = std::time::Duration::ZERO;
-            obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut d)
+            obvhs::bvh2::builder::build_bvh2(boxes, BvhBuildParams::fast_build(), &mut d)
         });
-        TriIndex { tree }
+        BoxIndex { tree }
     }
 
-    /// The triangles whose box meets the sphere (c, r), in ascending index order.
-    fn in_sphere(&self, tris: &[[Vec3; 3]], c: Vec3, r: f32) -> Vec<usize> {
+    /// Indices (into the boxes it was built from) of the boxes that meet `query`, ascending.
+    fn overlapping(&self, query: Aabb) -> Vec<usize> {
         let mut out = Vec::new();
         if let Some(tree) = &self.tree {
-            let q = Aabb::new((c - Vec3::splat(r)).into(), (c + Vec3::splat(r)).into());
-            tree.aabb_traverse(q, |b, node| {
+            tree.aabb_traverse(query, |b, node| {
                 let n = &b.nodes[node as usize];
                 for k in n.first_index..n.first_index + n.prim_count {
-                    let i = b.primitive_indices[k as usize] as usize;
-                    if tri_in_sphere(&tris[i], c, r) {
-                        out.push(i);
-                    }
+                    out.push(b.primitive_indices[k as usize] as usize);
                 }
                 true
             });
@@ -117,6 +109,13 @@ impl TriIndex {
         out.sort_unstable();
         out
     }
+}
+
+fn tri_box(t: &[Vec3; 3]) -> Aabb {
+    Aabb::new(
+        t[0].min(t[1]).min(t[2]).into(),
+        t[0].max(t[1]).max(t[2]).into(),
+    )
 }
 
 /// Can no triangle of the set shadow another? True when every vertex lies behind or on every
@@ -171,9 +170,9 @@ pub fn plan(scene: &Scene) -> EffectPlan {
             .iter()
             .any(|l| l.range.is_some() && l.kind != LightKind::Directional && l.cast_shadows);
     let index = if needs_index {
-        TriIndex::new(&occluders)
+        BoxIndex::new(&occluders.iter().map(tri_box).collect::<Vec<_>>())
     } else {
-        TriIndex { tree: None }
+        BoxIndex { tree: None }
     };
     let all_receivers_occlude = scene.instances.iter().all(|i| !i.bake || i.cast_shadows);
     let whole_scene_convex = all_receivers_occlude && is_convex_set(&occluders, tol);
@@ -228,10 +227,13 @@ pub fn plan(scene: &Scene) -> EffectPlan {
                     .to_string(),
             )
         } else if let Some(r) = influence {
+            let c = l.position;
+            let query = Aabb::new((c - Vec3::splat(r)).into(), (c + Vec3::splat(r)).into());
             let occ_in: Vec<[Vec3; 3]> = index
-                .in_sphere(&occluders, l.position, r)
+                .overlapping(query)
                 .into_iter()
                 .map(|i| occluders[i])
+                .filter(|t| tri_in_sphere(t, c, r))
                 .collect();
             if occ_in.is_empty() {
                 (
@@ -451,10 +453,7 @@ pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> Ligh
         .filter_map(|&i| range_box(&lights[i as usize]).map(|b| (i, b)))
         .collect();
     let boxes: Vec<Aabb> = bounded.iter().map(|(_, b)| *b).collect();
-    let tree = (!boxes.is_empty()).then(|| {
-        let mut t = std::time::Duration::ZERO;
-        obvhs::bvh2::builder::build_bvh2(&boxes, BvhBuildParams::fast_build(), &mut t)
-    });
+    let index = BoxIndex::new(&boxes);
     let lists: Vec<Vec<u32>> = (0..ntiles)
         .into_par_iter()
         .map(|t| {
@@ -471,16 +470,12 @@ pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> Ligh
             let centre = (lo + hi) * 0.5;
             let half = (hi - lo).length() * 0.5;
             let mut list: Vec<u32> = unbounded.clone();
-            if let Some(tree) = &tree {
-                let query = Aabb::new(lo.into(), hi.into());
-                tree.aabb_traverse(query, |b, node| {
-                    let n = &b.nodes[node as usize];
-                    for k in n.first_index..n.first_index + n.prim_count {
-                        list.push(bounded[b.primitive_indices[k as usize] as usize].0);
-                    }
-                    true
-                });
-            }
+            list.extend(
+                index
+                    .overlapping(Aabb::new(lo.into(), hi.into()))
+                    .into_iter()
+                    .map(|k| bounded[k].0),
+            );
             list.retain(|&i| reaches(&lights[i as usize], lo, hi, centre, half));
             list.sort_unstable();
             list

@@ -204,12 +204,14 @@ pub struct Image {
     pub covered: Vec<bool>,
 }
 
-/// Render `tris` lit by `pages`.
-fn render(tris: &[Tri], pages: &BTreeMap<usize, Page>, cam: &Camera, w: u32, h: u32) -> Image {
-    let (lo, hi) = tris.iter().flat_map(|t| t.p).fold(
-        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
-        |(a, b), p| (a.min(p), b.max(p)),
-    );
+/// Render `tris` (bounded by `lo`, `hi`) lit by `pages`.
+fn render(
+    tris: &[Tri],
+    (lo, hi): (Vec3, Vec3),
+    pages: &BTreeMap<usize, Page>,
+    cam: &Camera,
+    (w, h): (u32, u32),
+) -> Image {
     let far = (hi - lo).length() + (cam.eye - (lo + hi) * 0.5).length() * 2.0 + 1.0;
     let near = (far * 1e-5).max(1e-6);
     let proj = perspective(cam.yfov, w as f32 / h as f32, near, far);
@@ -303,18 +305,13 @@ fn render(tris: &[Tri], pages: &BTreeMap<usize, Page>, cam: &Camera, w: u32, h: 
 
 /// Tonemapped sRGB bytes: exposure puts the 99th percentile of covered pixels at 1.
 pub fn tonemap(img: &Image) -> image::RgbImage {
-    let mut lum: Vec<f32> = img
-        .rgb
-        .iter()
-        .zip(&img.covered)
-        .filter(|(_, c)| **c)
-        .map(|(p, _)| p.dot(Vec3::new(0.2126, 0.7152, 0.0722)))
-        .filter(|l| *l > 0.0 && l.is_finite())
-        .collect();
-    lum.sort_by(f32::total_cmp);
-    let exposure = lum
-        .get((lum.len() * 99 / 100).min(lum.len().saturating_sub(1)))
-        .map_or(1.0, |p| 1.0 / p);
+    let exposure = crate::output::png::exposure_for(
+        img.rgb
+            .iter()
+            .zip(&img.covered)
+            .filter(|(_, c)| **c)
+            .map(|(p, _)| p.to_array()),
+    );
     let mut out = image::RgbImage::new(img.width, img.height);
     for (i, (p, c)) in img.rgb.iter().zip(&img.covered).enumerate() {
         let px = if *c {
@@ -369,7 +366,7 @@ pub fn run(level: &Path, out: &Path, camera: Option<Camera>, size: (u32, u32)) -
     let cam = camera
         .or(gltf_cam)
         .unwrap_or_else(|| default_camera(lo, hi, size.0 as f32 / size.1 as f32));
-    let img = tonemap(&render(&tris, &pages, &cam, size.0, size.1));
+    let img = tonemap(&render(&tris, (lo, hi), &pages, &cam, size));
     let mut png = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
     if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -6,10 +6,19 @@ use anyhow::Result;
 
 /// The exposure that maps the 99th percentile of covered texels' luminance to 1.
 pub fn auto_exposure(pages: &[&Page]) -> f32 {
-    let mut lum: Vec<f32> = pages
-        .iter()
-        .flat_map(|p| p.rgba.iter())
-        .filter(|p| p[3] > 0.0)
+    exposure_for(
+        pages
+            .iter()
+            .flat_map(|p| p.rgba.iter())
+            .filter(|p| p[3] > 0.0)
+            .map(|p| [p[0], p[1], p[2]]),
+    )
+}
+
+/// The exposure that maps the 99th percentile of these colours' luminance to 1 (1 if none is
+/// positive): pages here, preview pixels in `preview.rs`.
+pub fn exposure_for(rgb: impl Iterator<Item = [f32; 3]>) -> f32 {
+    let mut lum: Vec<f32> = rgb
         .map(|p| 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2])
         .filter(|l| *l > 0.0 && l.is_finite())
         .collect();
