@@ -261,22 +261,35 @@ pub struct Baked {
 /// Texel samples with those inside closed geometry dropped (raster, then validity) — what
 /// the bake evaluates, and what `lumel inspect` counts.
 pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped, f64) {
+    let t = Instant::now();
+    let probe = probe_bvh(p);
+    let built = t.elapsed().as_secs_f64();
+    let (s, d, v) = texel_samples_with(p, &probe);
+    (s, d, v + built)
+}
+
+/// The BVH validity probes: every triangle, not only shadow casters, as a CPU layout at the
+/// level's BVH quality — whatever the backend, so both drop the same samples. Where every
+/// triangle casts shadows it is also the CPU backend's occluder BVH (built once).
+pub fn probe_bvh(p: &Prepared) -> Occluders {
+    let all_tris = plan::triangles(&p.scene, |_| true);
+    Occluders::build(&all_tris, crate::bvh::Layout::CwBvh, p.settings.bvh_quality)
+}
+
+/// [`texel_samples`] with the probe BVH given; the time returned is validity's.
+pub fn texel_samples_with(
+    p: &Prepared,
+    probe: &Occluders,
+) -> (Samples, crate::validity::Dropped, f64) {
     let mut samples = if p.trace_samples {
         raster::rasterize_traced(&p.scene, &p.atlas, p.settings.samples)
     } else {
         raster::rasterize(&p.scene, &p.atlas, p.settings.samples)
     };
     let t = Instant::now();
-    // Probed against every triangle, not only shadow casters.
-    let all_tris = plan::triangles(&p.scene, |_| true);
-    let probe = Occluders::build(
-        &all_tris,
-        crate::bvh::Layout::CwBvh,
-        crate::bvh::BuildQuality::Fast,
-    );
     let dropped = crate::validity::drop_invalid(
         &mut samples,
-        &probe,
+        probe,
         1.0 / p.settings.texel_density,
         p.scene.extent(),
     );
@@ -301,13 +314,22 @@ pub fn bake_prepared_on(
     let mut t = Instant::now();
     let occluder_tris = plan::occluder_triangles(&p.scene);
     let needs_bvh = p.plan.variant.shadows;
-    let occluders = Occluders::build(
-        if needs_bvh { &occluder_tris } else { &[] },
-        backend.layout(),
-        p.settings.bvh_quality,
-    );
+    let probe = probe_bvh(p);
+    // The probe BVH doubles as the occluders when they are the same triangles in the same
+    // layout (every instance casts shadows, CPU backend): one build, not two.
+    let shared = needs_bvh
+        && backend.layout() == crate::bvh::Layout::CwBvh
+        && p.scene.instances.iter().all(|i| i.cast_shadows);
+    let own = (!shared).then(|| {
+        Occluders::build(
+            if needs_bvh { &occluder_tris } else { &[] },
+            backend.layout(),
+            p.settings.bvh_quality,
+        )
+    });
+    let occluders = own.as_ref().unwrap_or(&probe);
     p.timings.insert("bvh".into(), lap(&mut t));
-    let (samples, dropped, validity_s) = texel_samples(p);
+    let (samples, dropped, validity_s) = texel_samples_with(p, &probe);
     let raster_s = lap(&mut t);
     p.timings.insert("validity".into(), validity_s);
     p.timings.insert("raster".into(), raster_s - validity_s);
@@ -329,7 +351,7 @@ pub fn bake_prepared_on(
         adaptive_k: p.settings.adaptive_shadow_k,
         scene_scale: p.scene.extent(),
         far: 2.0 * diag + p.scene.extent(),
-        occluders: &occluders,
+        occluders,
     };
     let bar = progress_bar(progress, samples.samples.len() as u64, "baking");
     let report = |done: u64, _total: u64| {
@@ -367,8 +389,12 @@ pub fn bake_prepared_on(
         &samples.texels,
         &texel_values,
     );
-    for page in &mut pages {
-        crate::post::dilate(page, p.settings.padding + 2);
+    {
+        use rayon::prelude::*;
+        let passes = p.settings.padding + 2;
+        pages
+            .par_iter_mut()
+            .for_each(|page| crate::post::dilate(page, passes));
     }
     p.timings.insert("post".into(), lap(&mut t));
     log::info!(

@@ -30,41 +30,62 @@ pub struct Dropped {
 /// Reach of the screening probes, in texels: probe reach plus a texel's width.
 const SCREEN_TEXELS: f32 = REACH_TEXELS + 1.5;
 
-/// The probe directions from a sample: along the face normal, then three at 70° from it.
-fn probe_dir(s: &Sample, k: u32) -> Vec3 {
+/// The probe directions from a sample: along the face normal, then three at 70° from it,
+/// 120° apart around it from a per-sample random turn. The frame and the turn's sine and cosine
+/// are computed once; the other two directions rotate them by ±120° (exact constants).
+fn probe_dirs(s: &Sample) -> [Vec3; PROBES as usize] {
     let ng = Vec3::from(s.geo_normal);
-    if k == 0 {
-        return ng;
-    }
     let (t, b) = orthonormal_basis(ng);
     let (sin70, cos70) = (0.939_692_6f32, 0.342_020_1f32);
-    let turn = hash_to_unit(s.seed ^ 0x5EED_u32);
-    let (sp, cp) = sin_cos_turns((turn + (k - 1) as f32 / 3.0).fract());
-    (t * (cp * sin70) + b * (sp * sin70) + ng * cos70).normalize()
+    let (sp, cp) = sin_cos_turns(hash_to_unit(s.seed ^ 0x5EED_u32));
+    // cos/sin of 120°.
+    let (c3, s3) = (-0.5f32, 0.866_025_4f32);
+    let dir = |cp: f32, sp: f32| (t * (cp * sin70) + b * (sp * sin70) + ng * cos70).normalize();
+    [
+        ng,
+        dir(cp, sp),
+        dir(cp * c3 - sp * s3, sp * c3 + cp * s3),
+        dir(cp * c3 + sp * s3, sp * c3 - cp * s3),
+    ]
 }
 
-/// Does any probe from the sample meet any surface within SCREEN_TEXELS?
-fn near_geometry(s: &Sample, all: &Occluders, texel_size: f32, scene_scale: f32) -> bool {
+/// The nearest hit of each probe within `reach` (world units): its distance, and whether it is
+/// a back face (the triangle's winding faces away from the probe).
+fn probe_hits(
+    s: &Sample,
+    all: &Occluders,
+    reach: f32,
+    scene_scale: f32,
+) -> [Option<(f32, bool)>; PROBES as usize] {
     let ng = Vec3::from(s.geo_normal);
     let origin = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-    (0..PROBES).any(|k| all.occluded(origin, probe_dir(s, k), SCREEN_TEXELS * texel_size))
+    probe_dirs(s).map(|dir| {
+        all.closest(origin, dir, reach).map(|(t, i)| {
+            let [a, b, c] = all.tris[i];
+            (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
+        })
+    })
 }
 
 /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
 pub fn inside(s: &Sample, all: &Occluders, texel_size: f32, scene_scale: f32) -> bool {
-    let ng = Vec3::from(s.geo_normal);
+    probe_hits(s, all, REACH_TEXELS * texel_size, scene_scale)
+        .iter()
+        .any(|h| h.is_some_and(|(_, back)| back))
+}
+
+/// A texel's screening from its first sample: (does any probe meet a surface within
+/// SCREEN_TEXELS, is the first sample inside). The nearest hit within SCREEN_TEXELS, when it is
+/// closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes answers
+/// both, so a texel with one sample costs PROBES rays, not twice that.
+fn screen(s: &Sample, all: &Occluders, texel_size: f32, scene_scale: f32) -> (bool, bool) {
+    let hits = probe_hits(s, all, SCREEN_TEXELS * texel_size, scene_scale);
     let reach = REACH_TEXELS * texel_size;
-    let origin = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-    (0..PROBES).any(|k| {
-        let dir = probe_dir(s, k);
-        match all.closest(origin, dir, reach) {
-            Some((_, i)) => {
-                let [a, b, c] = all.tris[i];
-                Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0
-            }
-            None => false,
-        }
-    })
+    let near = hits.iter().any(Option::is_some);
+    let inside = hits
+        .iter()
+        .any(|h| h.is_some_and(|(t, back)| back && t < reach));
+    (near, inside)
 }
 
 /// Drop invalid samples and the texels left without one; `all` holds every triangle of the
@@ -81,23 +102,34 @@ pub fn drop_invalid(
     // Screen each texel from its first sample: if no probe meets anything within
     // SCREEN_TEXELS, no sample of the texel (all within a texel of it) can be within reach of
     // a back face, and the texel's samples need no closer look. Most of a level's texels stop
-    // here, at PROBES short any-hit rays each.
-    let near: Vec<bool> = samples
+    // here, at PROBES short rays each.
+    let screened: Vec<(bool, bool)> = samples
         .texels
         .par_iter()
         .map(|t| {
-            near_geometry(
-                &samples.samples[t.first as usize],
-                all,
-                texel_size,
-                scene_scale,
-            )
+            let s = &samples.samples[t.first as usize];
+            if t.count == 1 {
+                // Nothing to screen for: the one sample's own probes (shorter) decide.
+                (true, inside(s, all, texel_size, scene_scale))
+            } else {
+                screen(s, all, texel_size, scene_scale)
+            }
         })
         .collect();
     let bad: Vec<bool> = samples
         .samples
         .par_iter()
-        .map(|s| near[s.texel as usize] && inside(s, all, texel_size, scene_scale))
+        .enumerate()
+        .map(|(k, s)| {
+            let (near, first_inside) = screened[s.texel as usize];
+            if !near {
+                false
+            } else if k as u32 == samples.texels[s.texel as usize].first {
+                first_inside
+            } else {
+                inside(s, all, texel_size, scene_scale)
+            }
+        })
         .collect();
     let n_bad = bad.iter().filter(|b| **b).count();
     if n_bad == 0 {
@@ -133,5 +165,41 @@ pub fn drop_invalid(
     Dropped {
         samples: n_bad as u64,
         texels: dropped_texels,
+    }
+}
+
+#[cfg(test)]
+mod validity_test {
+    use super::*;
+
+    #[test]
+    fn probes_are_the_normal_and_three_at_70_degrees_120_apart() {
+        for seed in [0u32, 1, 77, 123_456, u32::MAX] {
+            let n = Vec3::new(0.3, -0.8, 0.52).normalize();
+            let s = Sample {
+                geo_normal: n.to_array(),
+                normal: n.to_array(),
+                seed,
+                ..bytemuck::Zeroable::zeroed()
+            };
+            let d = probe_dirs(&s);
+            assert_eq!(d[0], n);
+            for k in 1..4 {
+                assert!((d[k].length() - 1.0).abs() < 1e-6);
+                assert!((d[k].dot(n) - 70f32.to_radians().cos()).abs() < 1e-5);
+                let (a, b) = (
+                    d[k] - n * d[k].dot(n),
+                    d[k % 3 + 1] - n * d[k % 3 + 1].dot(n),
+                );
+                let cos = a.normalize().dot(b.normalize());
+                assert!((cos - (-0.5)).abs() < 1e-5, "seed {seed}: {cos}");
+            }
+            // The first of the three starts at the sample's random turn.
+            let (t, b) = orthonormal_basis(n);
+            let (sp, cp) = sin_cos_turns(hash_to_unit(seed ^ 0x5EED_u32));
+            let want = (t * cp + b * sp).normalize();
+            let got = (d[1] - n * d[1].dot(n)).normalize();
+            assert!(got.dot(want) > 1.0 - 1e-6, "seed {seed}");
+        }
     }
 }

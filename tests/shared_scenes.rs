@@ -113,3 +113,44 @@ fn every_shared_scene_bakes_or_fails_clearly() {
         list.len()
     );
 }
+
+/// zdm2 at 4.1 texels/m on 1024² pages leaves some tiny charts unplaced (xatlas marks their
+/// vertices with page u32::MAX); the unwrap cache must still be taken on the next bake, and give
+/// the same atlas as the cold bake.
+#[test]
+fn unwrap_cache_holds_unplaced_charts() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/zdm2");
+    let scene = root.join("zdm2.glb");
+    if !scene.exists() {
+        eprintln!("notice: {} is absent; skipped", scene.display());
+        return;
+    }
+    let out = common::tmpdir("unplaced");
+    let mut j = common::job(&scene, &out);
+    j.lights = Some(root.join("zdm2_lights.json"));
+    j.overrides.texel_density = Some(4.1);
+    j.overrides.page_size = Some(1024);
+    let cold = lumel::pipeline::run(&j).unwrap();
+    assert!(!cold.unwrap_cached);
+    assert!(
+        cold.warnings
+            .iter()
+            .any(|w| w.contains("could not be placed")),
+        "the case needs unplaced charts: {:?}",
+        cold.warnings
+    );
+    let glb = std::fs::read(out.join("zdm2.glb")).unwrap();
+    // A samples-only change re-bakes from the cached unwrap.
+    j.overrides.samples = Some(2);
+    let warm = lumel::pipeline::run(&j).unwrap();
+    assert!(warm.unwrap_cached, "the unwrap cache was not taken");
+    // Same layout: the re-exported level (positions and TEXCOORD_1) is byte-identical.
+    assert_eq!(std::fs::read(out.join("zdm2.glb")).unwrap(), glb);
+    // And the same outputs, byte for byte, as a cold bake of the same settings.
+    let fresh = common::tmpdir("unplaced-fresh");
+    let mut k = j.clone();
+    k.out_dir = fresh.clone();
+    let cold2 = lumel::pipeline::run(&k).unwrap();
+    assert!(!cold2.unwrap_cached);
+    assert_eq!(warm.output_sha256, cold2.output_sha256);
+}

@@ -2,7 +2,7 @@
 //! the watertight test. `shaders/bake.wgsl` is this file's `shade_sample` in WGSL.
 
 use super::{Backend, BakeInput, BakeOutput, Counters};
-use crate::bvh::{Layout, offset_ray_origin};
+use crate::bvh::{Layout, NO_OCCLUDER, offset_ray_origin};
 use crate::lights::{self, LightData};
 use crate::plan::TILE;
 use crate::raster::Sample;
@@ -41,10 +41,12 @@ impl Backend for CpuBackend {
             .enumerate()
             .map(|(c, samples)| {
                 let mut counters = Counters::default();
+                // One shadow cache slot per light, for this run of neighbouring samples.
+                let mut cache = vec![NO_OCCLUDER; input.lights.len()];
                 let out = samples
                     .iter()
                     .enumerate()
-                    .map(|(k, s)| shade_sample(input, c * chunk + k, s, &mut counters))
+                    .map(|(k, s)| shade_sample(input, c * chunk + k, s, &mut cache, &mut counters))
                     .collect();
                 let d =
                     done.fetch_add(samples.len() as u64, Ordering::Relaxed) + samples.len() as u64;
@@ -80,8 +82,8 @@ fn visibility(
     l: &LightData,
     li: u32,
     s: &Sample,
-    to_light: Vec3,
-    d: f32,
+    (to_light, d): (Vec3, f32),
+    cache: &mut u32,
     counters: &mut Counters,
 ) -> f32 {
     let p = Vec3::from(s.position);
@@ -95,7 +97,7 @@ fn visibility(
         };
         counters.shadow_rays += 1;
         let o = origin_towards(p, ng, to_light, input.scene_scale);
-        return if occ.occluded(o, to_light, tmax) {
+        return if occ.occluded_cached(o, to_light, tmax, cache) {
             0.0
         } else {
             1.0
@@ -116,7 +118,7 @@ fn visibility(
         counters.shadow_rays += 1;
         traced += 1;
         let o = origin_towards(p, ng, w, input.scene_scale);
-        let blocked = occ.occluded(o, w, t * (1.0 - 1e-5));
+        let blocked = occ.occluded_cached(o, w, t * (1.0 - 1e-5), cache);
         total += weight;
         if !blocked {
             seen += weight;
@@ -141,6 +143,7 @@ pub fn shade_sample(
     input: &BakeInput,
     index: usize,
     s: &Sample,
+    cache: &mut [u32],
     counters: &mut Counters,
 ) -> [f32; 3] {
     let m = &input.materials[s.material as usize];
@@ -165,7 +168,15 @@ pub fn shade_sample(
             continue;
         }
         let v = if l.casts_shadows() {
-            visibility(input, l, li, s, to_light, d, counters)
+            visibility(
+                input,
+                l,
+                li,
+                s,
+                (to_light, d),
+                &mut cache[li as usize],
+                counters,
+            )
         } else {
             1.0
         };

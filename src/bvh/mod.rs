@@ -153,21 +153,49 @@ impl Occluders {
     /// query runs in occlusion space (exact scaling).
     #[inline]
     pub fn occluded(&self, origin: Vec3, dir: Vec3, tmax: f32) -> bool {
+        let mut none = NO_OCCLUDER;
+        self.occluded_cached(origin, dir, tmax, &mut none)
+    }
+
+    /// [`occluded`](Self::occluded) with a shadow cache (Haines & Greenberg, "The Light
+    /// Buffer", IEEE CG&A 1986; Pharr et al., *Physically Based Rendering*, on shadow caching):
+    /// `cache` holds the triangle that blocked the previous ray of the same light, which is tested
+    /// before any traversal and updated on every hit. Neighbouring texels mostly share their
+    /// occluder, so an occluded ray usually costs one triangle test instead of a descent.
+    /// The answer is the same whatever the cache holds: the cached triangle is tested with the
+    /// same watertight test the traversal would apply to it.
+    #[inline]
+    pub fn occluded_cached(&self, origin: Vec3, dir: Vec3, tmax: f32, cache: &mut u32) -> bool {
         let (origin, tmax) = (origin * self.space, tmax * self.space);
         let wr = WatertightRay::new(origin.into(), dir.into(), tmax);
-        let ray = Ray::new(origin.into(), dir.into(), 0.0, tmax);
         let tris = &self.tris;
+        if let Some(t) = tris.get(*cache as usize)
+            && wr.intersect(t[0], t[1], t[2]) < tmax
+        {
+            return true;
+        }
+        let ray = Ray::new(origin.into(), dir.into(), 0.0, tmax);
+        let mut blocker = *cache;
         let test = |_: &Ray, i: usize| {
             let t = &tris[i];
-            wr.intersect(t[0], t[1], t[2])
+            let d = wr.intersect(t[0], t[1], t[2]);
+            if d < tmax {
+                blocker = i as u32;
+            }
+            d
         };
-        match &self.tree {
+        let hit = match &self.tree {
             Tree::Empty => false,
             Tree::Cw(b) => !b.ray_traverse_miss(ray, test),
             Tree::Binary(b) => !b.ray_traverse_miss(ray, test),
-        }
+        };
+        *cache = blocker;
+        hit
     }
 }
+
+/// An empty shadow cache.
+pub const NO_OCCLUDER: u32 = u32::MAX;
 
 impl Occluders {
     /// The nearest triangle hit in (0, tmax) and its distance, world units (CPU layouts).
@@ -219,6 +247,51 @@ mod bvh_test {
                 assert!(!occ.occluded(o, Vec3::Y, 0.9));
             }
         }
+    }
+
+    #[test]
+    fn the_shadow_cache_never_changes_an_answer() {
+        // A grid of small quads at random heights; rays from below towards random points above,
+        // traced with a cache that carries over between rays (right, stale or wrong entries).
+        let mut tris = Vec::new();
+        let mut h = 99u32;
+        let mut r = || {
+            h = crate::lights::pcg_hash(h);
+            crate::lights::hash_to_unit(h)
+        };
+        for i in 0..20 {
+            for j in 0..20 {
+                let (x, z, y) = (i as f32 * 0.1 - 1.0, j as f32 * 0.1 - 1.0, 0.5 + r());
+                let q = 0.04;
+                let (a, b, c, d) = (
+                    Vec3::new(x - q, y, z - q),
+                    Vec3::new(x + q, y, z - q),
+                    Vec3::new(x + q, y, z + q),
+                    Vec3::new(x - q, y, z + q),
+                );
+                tris.push([a, b, c]);
+                tris.push([a, c, d]);
+            }
+        }
+        let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
+        let mut cache = NO_OCCLUDER;
+        let (mut hits, mut misses) = (0, 0);
+        for k in 0..20_000 {
+            let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
+            let target = Vec3::new(r() * 2.0 - 1.0, 2.0, r() * 2.0 - 1.0);
+            let (dir, t) = ((target - o).normalize(), (target - o).length());
+            if k % 97 == 0 {
+                cache = (r() * tris.len() as f32) as u32; // an arbitrary entry
+            }
+            let plain = occ.occluded(o, dir, t);
+            assert_eq!(occ.occluded_cached(o, dir, t, &mut cache), plain, "ray {k}");
+            if plain {
+                hits += 1;
+            } else {
+                misses += 1;
+            }
+        }
+        assert!(hits > 1000 && misses > 1000, "{hits} hits, {misses} misses");
     }
 
     #[test]

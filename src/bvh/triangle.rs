@@ -11,22 +11,29 @@
 use glam::Vec3A;
 
 /// A ray transformed once into the shear space of the watertight test.
+///
+/// The paper permutes coordinates per ray (z = the direction's largest axis) and shears x and
+/// y; here that permutation and shear are three row vectors, so each vertex is transformed with
+/// three dot products instead of indexing coordinates by a runtime axis (which costs a store and
+/// a load per access). Each row has one 1 (or `sz`) and at most one `-s`, so the dot product adds
+/// exact zeros to the paper's `a[kx] - sx·a[kz]`: the same value, bit for bit, as the WGSL.
 #[derive(Clone, Copy, Debug)]
 pub struct WatertightRay {
     pub origin: Vec3A,
-    pub kx: usize,
-    pub ky: usize,
-    pub kz: usize,
-    pub sx: f32,
-    pub sy: f32,
-    pub sz: f32,
+    /// v ↦ v[kx] − sx·v[kz]
+    pub row_x: Vec3A,
+    /// v ↦ v[ky] − sy·v[kz]
+    pub row_y: Vec3A,
+    /// v ↦ sz·v[kz]
+    pub row_z: Vec3A,
     pub tmax: f32,
 }
 
 impl WatertightRay {
     pub fn new(origin: Vec3A, dir: Vec3A, tmax: f32) -> Self {
         let a = dir.abs();
-        // The dimension where the direction is largest becomes z.
+        // The dimension where the direction is largest becomes z; x and y follow cyclically,
+        // swapped when dir[kz] < 0 to keep the sheared triangle's winding.
         let kz = if a.x > a.y {
             if a.x > a.z { 0 } else { 2 }
         } else if a.y > a.z {
@@ -34,20 +41,29 @@ impl WatertightRay {
         } else {
             2
         };
-        let mut kx = (kz + 1) % 3;
-        let mut ky = (kx + 1) % 3;
-        // Keep the winding of the sheared triangle.
-        if dir[kz] < 0.0 {
-            std::mem::swap(&mut kx, &mut ky);
-        }
+        let (dz, d1, d2) = match kz {
+            0 => (dir.x, dir.y, dir.z),
+            1 => (dir.y, dir.z, dir.x),
+            _ => (dir.z, dir.x, dir.y),
+        };
+        // (dir[kx], dir[ky]) and the unit vectors of kx, ky, kz.
+        let (e0, e1, e2) = (Vec3A::X, Vec3A::Y, Vec3A::Z);
+        let (ez, e_1, e_2) = match kz {
+            0 => (e0, e1, e2),
+            1 => (e1, e2, e0),
+            _ => (e2, e0, e1),
+        };
+        let (dx, dy, ex, ey) = if dz < 0.0 {
+            (d2, d1, e_2, e_1)
+        } else {
+            (d1, d2, e_1, e_2)
+        };
+        let (sx, sy, sz) = (dx / dz, dy / dz, 1.0 / dz);
         WatertightRay {
             origin,
-            kx,
-            ky,
-            kz,
-            sx: dir[kx] / dir[kz],
-            sy: dir[ky] / dir[kz],
-            sz: 1.0 / dir[kz],
+            row_x: ex - ez * sx,
+            row_y: ey - ez * sy,
+            row_z: ez * sz,
             tmax,
         }
     }
@@ -59,12 +75,9 @@ impl WatertightRay {
         let a = v0 - self.origin;
         let b = v1 - self.origin;
         let c = v2 - self.origin;
-        let ax = a[self.kx] - self.sx * a[self.kz];
-        let ay = a[self.ky] - self.sy * a[self.kz];
-        let bx = b[self.kx] - self.sx * b[self.kz];
-        let by = b[self.ky] - self.sy * b[self.kz];
-        let cx = c[self.kx] - self.sx * c[self.kz];
-        let cy = c[self.ky] - self.sy * c[self.kz];
+        let (ax, ay) = (a.dot(self.row_x), a.dot(self.row_y));
+        let (bx, by) = (b.dot(self.row_x), b.dot(self.row_y));
+        let (cx, cy) = (c.dot(self.row_x), c.dot(self.row_y));
         let u = cx * by - cy * bx;
         let v = ax * cy - ay * cx;
         let w = bx * ay - by * ax;
@@ -75,9 +88,9 @@ impl WatertightRay {
         if det == 0.0 {
             return f32::INFINITY;
         }
-        let az = self.sz * a[self.kz];
-        let bz = self.sz * b[self.kz];
-        let cz = self.sz * c[self.kz];
+        let az = a.dot(self.row_z);
+        let bz = b.dot(self.row_z);
+        let cz = c.dot(self.row_z);
         let mut t = u * az + v * bz + w * cz;
         if det < 0.0 {
             det = -det;
@@ -108,6 +121,76 @@ mod triangle_test {
         // Behind the origin.
         let r = WatertightRay::new(vec3a(0.2, 0.2, 1.0), vec3a(0., 0., 1.), 10.0);
         assert_eq!(r.intersect(v0, v1, v2), f32::INFINITY);
+    }
+
+    /// The paper's form, indexing coordinates by the permuted axes (as shaders/occlusion.wgsl
+    /// does), written out independently of `WatertightRay`.
+    fn paper(o: Vec3A, d: Vec3A, tmax: f32, v: [Vec3A; 3]) -> f32 {
+        let a = d.abs();
+        let kz = if a.x > a.y {
+            if a.x > a.z { 0 } else { 2 }
+        } else if a.y > a.z {
+            1
+        } else {
+            2
+        };
+        let (mut kx, mut ky) = ((kz + 1) % 3, (kz + 2) % 3);
+        if d[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let (sx, sy, sz) = (d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]);
+        let p = v.map(|v| v - o);
+        let x = p.map(|p| p[kx] - sx * p[kz]);
+        let y = p.map(|p| p[ky] - sy * p[kz]);
+        let u = x[2] * y[1] - y[2] * x[1];
+        let vv = x[0] * y[2] - y[0] * x[2];
+        let w = x[1] * y[0] - y[1] * x[0];
+        if (u < 0.0 || vv < 0.0 || w < 0.0) && (u > 0.0 || vv > 0.0 || w > 0.0) {
+            return f32::INFINITY;
+        }
+        let mut det = u + vv + w;
+        if det == 0.0 {
+            return f32::INFINITY;
+        }
+        let z = p.map(|p| sz * p[kz]);
+        let mut t = u * z[0] + vv * z[1] + w * z[2];
+        if det < 0.0 {
+            det = -det;
+            t = -t;
+        }
+        if t <= 0.0 || t >= tmax * det {
+            return f32::INFINITY;
+        }
+        t / det
+    }
+
+    #[test]
+    fn row_form_matches_the_papers_indexed_form_bit_for_bit() {
+        let mut h = 7u32;
+        let mut r = || {
+            h = crate::lights::pcg_hash(h);
+            crate::lights::hash_to_unit(h) * 2.0 - 1.0
+        };
+        let mut hits = 0;
+        for _ in 0..200_000 {
+            let o = vec3a(r(), r(), r()) * 3.0;
+            let mut d = vec3a(r(), r(), r());
+            // Axis-aligned and sign-mixed directions too, where the permutation matters most.
+            if r() > 0.8 {
+                d = vec3a(0.0, d.y.signum(), 0.0);
+            }
+            let d = d.normalize();
+            let v = [
+                vec3a(r(), r(), r()),
+                vec3a(r(), r(), r()),
+                vec3a(r(), r(), r()),
+            ];
+            let a = WatertightRay::new(o, d, 5.0).intersect(v[0], v[1], v[2]);
+            let b = paper(o, d, 5.0, v);
+            assert_eq!(a.to_bits(), b.to_bits(), "o {o} d {d} v {v:?}");
+            hits += a.is_finite() as u32;
+        }
+        assert!(hits > 500, "the case must exercise hits, got {hits}");
     }
 
     #[test]

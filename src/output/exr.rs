@@ -42,10 +42,7 @@ pub fn write_page(path: &Path, page: &Page, half: bool) -> Result<usize> {
             encoding,
             channels,
         );
-        Image::from_layer(layer)
-            .write()
-            .non_parallel()
-            .to_file(path)
+        Image::from_layer(layer).write().to_file(path)
     } else {
         let channels = SpecificChannels::rgba(|pos: Vec2<usize>| {
             let p = px[pos.y() * w + pos.x()];
@@ -57,10 +54,7 @@ pub fn write_page(path: &Path, page: &Page, half: bool) -> Result<usize> {
             encoding,
             channels,
         );
-        Image::from_layer(layer)
-            .write()
-            .non_parallel()
-            .to_file(path)
+        Image::from_layer(layer).write().to_file(path)
     };
     result.map_err(|e| anyhow!("cannot write {}: {e}", path.display()))?;
     Ok(clamped)

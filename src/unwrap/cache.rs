@@ -92,7 +92,10 @@ pub fn decode(bytes: &[u8], key: &str, scene: &Scene) -> Option<Atlas> {
                 page: r.u32()?,
                 uv: Vec2::new(f32::from_bits(r.u32()?), f32::from_bits(r.u32()?)),
             };
-            if v.xref as usize >= inst.positions.len() || v.page >= pages.max(1) {
+            // xatlas marks the vertices of a chart it could not place with page u32::MAX; the
+            // unwrap keeps them (unreferenced), so the cache must too.
+            let placed = v.page < pages.max(1) && (v.xref as usize) < inst.positions.len();
+            if !placed && v.page != u32::MAX {
                 return None;
             }
             vertices.push(v);
@@ -104,6 +107,11 @@ pub fn decode(bytes: &[u8], key: &str, scene: &Scene) -> Option<Atlas> {
             let t = [r.u32()?, r.u32()?, r.u32()?];
             let f = r.u32()?;
             if t.iter().any(|&k| k as usize >= nv) || f as usize >= inst.triangles.len() {
+                return None;
+            }
+            // A kept triangle lies on one placed page.
+            let page = vertices[t[0] as usize].page;
+            if page >= pages || t.iter().any(|&k| vertices[k as usize].page != page) {
                 return None;
             }
             triangles.push(t);

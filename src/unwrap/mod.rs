@@ -52,6 +52,17 @@ pub struct UnwrapOptions {
 const PACK_ATTEMPTS: i32 = 256;
 
 pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -> Result<Atlas> {
+    unwrap_grouped(scene, opts, warnings, GROUP_TRIANGLES, GROUP_MIN_PAGES)
+}
+
+/// [`unwrap`] with the grouping thresholds given (tests use small ones).
+fn unwrap_grouped(
+    scene: &Scene,
+    opts: &UnwrapOptions,
+    warnings: &mut Vec<String>,
+    group_triangles: usize,
+    group_min_pages: f64,
+) -> Result<Atlas> {
     if opts.keep_uvs {
         return keep_uvs(scene, opts);
     }
@@ -67,11 +78,125 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
         });
     }
     xatlas_shim::silence();
+    // Big levels unwrap in groups of whole instances, one xatlas atlas per group on its own
+    // thread (xatlas itself runs single-threaded: third_party/xatlas-rs/PATCHES.md; its time
+    // is linear in triangles, so this is the cores' speed-up); each group's pages follow the
+    // previous group's. Groups depend only on the level, so the layout is the same on any
+    // number of threads. Small levels, and levels whose texels fill only a few pages, are one
+    // group, as before.
+    let groups = groups_of(scene, &baked, opts, group_triangles, group_min_pages);
+    let parts: Vec<Result<(Vec<InstanceUv>, u32, usize)>> = {
+        use rayon::prelude::*;
+        groups
+            .par_iter()
+            .map(|g| unwrap_group(scene, g, opts))
+            .collect()
+    };
+    let mut out = Vec::new();
+    let mut pages = 0u32;
+    let mut unpacked = 0usize;
+    for part in parts {
+        let (mut inst, p, u) = part?;
+        for iu in &mut inst {
+            for v in &mut iu.vertices {
+                if v.page != u32::MAX {
+                    v.page += pages;
+                }
+            }
+        }
+        out.extend(inst);
+        pages += p;
+        unpacked += u;
+    }
+    let placed: usize = out.iter().map(|i| i.triangles.len()).sum();
+    if placed == 0 && unpacked > 0 {
+        bail!(
+            "xatlas placed none of the {unpacked} triangles in the atlas (charts smaller than a texel need a higher --texel-density; charts larger than a page, a larger --page-size)"
+        );
+    }
+    if unpacked > 0 {
+        warnings.push(format!(
+            "{unpacked} triangles could not be placed in the atlas and get no lightmap"
+        ));
+    }
+    Ok(Atlas {
+        page_size: opts.page_size,
+        pages,
+        instances: out,
+        texel_density: opts.texel_density,
+    })
+}
+
+/// Triangles per unwrap group: below this a level is one xatlas atlas.
+const GROUP_TRIANGLES: usize = 150_000;
+/// Texels per group, in pages: each group packs its own pages, so a group that fills less
+/// than a few pages would leave a mostly empty page behind (texture memory in the game).
+const GROUP_MIN_PAGES: f64 = 2.0;
+
+/// Consecutive runs of `baked` instances with about equal triangle counts: one run, unless the
+/// level has more than `group_triangles` triangles *and* texels for `min_pages` pages per run
+/// (an instance larger than a run is a run of its own).
+fn groups_of(
+    scene: &Scene,
+    baked: &[usize],
+    opts: &UnwrapOptions,
+    group_triangles: usize,
+    min_pages: f64,
+) -> Vec<Vec<usize>> {
+    let total: usize = baked
+        .iter()
+        .map(|&i| scene.instances[i].triangles.len())
+        .sum();
+    let texels: f64 = baked
+        .iter()
+        .map(|&i| {
+            let inst = &scene.instances[i];
+            let s = inst.texel_density.unwrap_or(opts.texel_density) as f64;
+            let area: f64 = inst
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|k| inst.positions[k as usize].as_dvec3());
+                    0.5 * (b - a).cross(c - a).length()
+                })
+                .sum();
+            area * s * s
+        })
+        .sum();
+    let by_pages = (texels / (min_pages * (opts.page_size as f64).powi(2))).floor();
+    let n = total
+        .div_ceil(group_triangles)
+        .min(by_pages.clamp(1.0, 1e9) as usize);
+    if n <= 1 {
+        return vec![baked.to_vec()];
+    }
+    let per = total.div_ceil(n);
+    let mut groups = vec![Vec::new()];
+    let mut size = 0;
+    for &i in baked {
+        let t = scene.instances[i].triangles.len();
+        if size > 0 && size + t > per {
+            groups.push(Vec::new());
+            size = 0;
+        }
+        groups.last_mut().unwrap().push(i);
+        size += t;
+    }
+    groups
+}
+
+/// One xatlas atlas over `group`'s instances: their unwraps, the pages used, and how many
+/// triangles xatlas could not place.
+fn unwrap_group(
+    scene: &Scene,
+    group: &[usize],
+    opts: &UnwrapOptions,
+) -> Result<(Vec<InstanceUv>, u32, usize)> {
     let mut atlas = xatlas_rs::Xatlas::new();
     // Keep the per-mesh buffers alive until Generate has copied them.
     let mut keep = Vec::new();
     let mut used_vertices: Vec<Vec<u32>> = Vec::new();
-    for &i in &baked {
+    for &i in group {
         let inst = &scene.instances[i];
         // xatlas sees geometry in texel units (1 unit = 1 texel, a node's own density
         // included): its fixed epsilons (1e-4 for welding colocal vertices, FLT_EPSILON for
@@ -136,19 +261,34 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
         attempts: PACK_ATTEMPTS,
         block_align: false,
     };
-    atlas.generate_simple(xatlas_rs::ChartOptions::default(), pack);
+    // Stage times at -vv: which of xatlas's stages a slow unwrap spends its time in. (xatlas-rs
+    // reports every stage as ComputeCharts; they come in Generate's order.)
+    let started = std::time::Instant::now();
+    let mut stage = 0;
+    atlas.generate(xatlas_rs::ChartOptions::default(), pack, |_, pct| {
+        if pct == 100 {
+            const STAGES: [&str; 4] = ["charts", "parameterize", "pack", "output"];
+            log::debug!(
+                "xatlas ({} instances): {} done at {:.2} s",
+                group.len(),
+                STAGES.get(stage).unwrap_or(&"stage"),
+                started.elapsed().as_secs_f64()
+            );
+            stage += 1;
+        }
+    });
     let meshes = atlas.meshes();
-    if meshes.len() != baked.len() {
+    if meshes.len() != group.len() {
         bail!(
             "xatlas returned {} meshes for {} inputs (a mesh it could not chart)",
             meshes.len(),
-            baked.len()
+            group.len()
         );
     }
     let mut out = Vec::new();
     let mut pages = 0u32;
     let mut unpacked = 0usize;
-    for ((m, &i), used) in meshes.iter().zip(&baked).zip(&used_vertices) {
+    for ((m, &i), used) in meshes.iter().zip(group).zip(&used_vertices) {
         let inst = &scene.instances[i];
         if m.indices.len() != inst.triangles.len() * 3 {
             bail!(
@@ -197,23 +337,7 @@ pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -
             faces,
         });
     }
-    let placed: usize = out.iter().map(|i| i.triangles.len()).sum();
-    if placed == 0 && unpacked > 0 {
-        bail!(
-            "xatlas placed none of the {unpacked} triangles in the atlas (charts smaller than a texel need a higher --texel-density; charts larger than a page, a larger --page-size)"
-        );
-    }
-    if unpacked > 0 {
-        warnings.push(format!(
-            "{unpacked} triangles could not be placed in the atlas and get no lightmap"
-        ));
-    }
-    Ok(Atlas {
-        page_size: opts.page_size,
-        pages,
-        instances: out,
-        texel_density: opts.texel_density,
-    })
+    Ok((out, pages, unpacked))
 }
 
 fn keep_uvs(scene: &Scene, opts: &UnwrapOptions) -> Result<Atlas> {
@@ -251,4 +375,88 @@ fn keep_uvs(scene: &Scene, opts: &UnwrapOptions) -> Result<Atlas> {
         instances: out,
         texel_density: opts.texel_density,
     })
+}
+
+#[cfg(test)]
+mod unwrap_test {
+    use super::*;
+
+    fn arena() -> Scene {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/arena.gltf");
+        crate::scene::load(&path).unwrap()
+    }
+
+    fn opts() -> UnwrapOptions {
+        UnwrapOptions {
+            texel_density: 8.0,
+            page_size: 256,
+            padding: 2,
+            keep_uvs: false,
+        }
+    }
+
+    #[test]
+    fn grouped_unwraps_stack_pages_without_sharing_texels() {
+        let scene = arena();
+        let baked: Vec<usize> = (0..scene.instances.len()).collect();
+        let groups = groups_of(&scene, &baked, &opts(), 100, 0.0);
+        assert!(
+            groups.len() >= 2,
+            "the case needs several groups: {groups:?}"
+        );
+        let mut w = Vec::new();
+        let one = unwrap_grouped(&scene, &opts(), &mut w, usize::MAX, 0.0).unwrap();
+        let split = unwrap_grouped(&scene, &opts(), &mut w, 100, 0.0).unwrap();
+        // Every group starts on a page of its own; every triangle is still placed.
+        assert!(split.pages >= groups.len() as u32);
+        let placed = |a: &Atlas| a.instances.iter().map(|i| i.triangles.len()).sum::<usize>();
+        assert_eq!(placed(&split), placed(&one));
+        // No texel holds samples of two instances (charts of different groups never overlap).
+        let s = crate::raster::rasterize_traced(&scene, &split, 4);
+        for t in &s.texels {
+            let o = &s.origins[t.first as usize..(t.first + t.count) as usize];
+            assert!(o.iter().all(|x| x.instance == o[0].instance), "texel {t:?}");
+        }
+        // Groups of different instances use disjoint pages.
+        let pages_of = |g: &[usize]| -> std::collections::BTreeSet<u32> {
+            split
+                .instances
+                .iter()
+                .filter(|iu| g.contains(&iu.instance))
+                .flat_map(|iu| iu.triangles.iter().map(|t| iu.vertices[t[0] as usize].page))
+                .collect()
+        };
+        for (a, ga) in groups.iter().enumerate() {
+            for gb in &groups[a + 1..] {
+                assert!(pages_of(ga).is_disjoint(&pages_of(gb)));
+            }
+        }
+        // Deterministic whatever the threads.
+        let again = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| unwrap_grouped(&scene, &opts(), &mut w, 100, 0.0).unwrap());
+        let flat = |a: &Atlas| -> Vec<(u32, u32, u32, u32)> {
+            a.instances
+                .iter()
+                .flat_map(|iu| {
+                    iu.vertices
+                        .iter()
+                        .map(|v| (v.xref, v.page, v.uv.x.to_bits(), v.uv.y.to_bits()))
+                })
+                .collect()
+        };
+        assert_eq!(flat(&again), flat(&split));
+    }
+
+    #[test]
+    fn small_levels_and_sparse_levels_are_one_group() {
+        let scene = arena();
+        let baked: Vec<usize> = (0..scene.instances.len()).collect();
+        // Under the triangle threshold.
+        assert_eq!(groups_of(&scene, &baked, &opts(), 1_000_000, 0.0).len(), 1);
+        // Over it, but with texels for well under two pages per group.
+        assert_eq!(groups_of(&scene, &baked, &opts(), 100, 1e6).len(), 1);
+    }
 }
