@@ -22,6 +22,11 @@ pub fn key(scene: &Scene, opts: &UnwrapOptions) -> String {
     h.update(opts.page_size.to_le_bytes());
     h.update(opts.padding.to_le_bytes());
     h.update([opts.keep_uvs as u8]);
+    // The unwrap's own policy: a build that packs or groups differently must not take an old
+    // cache (version strings only change at releases).
+    for v in super::POLICY {
+        h.update(v.to_le_bytes());
+    }
     for (i, inst) in scene.instances.iter().enumerate() {
         h.update((i as u64).to_le_bytes());
         h.update([inst.bake as u8]);

@@ -51,6 +51,13 @@ pub struct UnwrapOptions {
 
 const PACK_ATTEMPTS: i32 = 256;
 
+/// Everything in the unwrap's policy that changes its result, for the cache key.
+pub(crate) const POLICY: [u64; 3] = [
+    PACK_ATTEMPTS as u64,
+    GROUP_TRIANGLES as u64,
+    GROUP_MIN_PAGES.to_bits(),
+];
+
 pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -> Result<Atlas> {
     unwrap_grouped(scene, opts, warnings, GROUP_TRIANGLES, GROUP_MIN_PAGES)
 }
