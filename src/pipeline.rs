@@ -312,7 +312,6 @@ pub fn bake_prepared_on(
     progress: bool,
 ) -> Result<Baked> {
     let mut t = Instant::now();
-    let occluder_tris = plan::occluder_triangles(&p.scene);
     let needs_bvh = p.plan.variant.shadows;
     let probe = probe_bvh(p);
     // The probe BVH doubles as the occluders when they are the same triangles in the same
@@ -320,13 +319,14 @@ pub fn bake_prepared_on(
     let shared = needs_bvh
         && backend.layout() == crate::bvh::Layout::CwBvh
         && p.scene.instances.iter().all(|i| i.cast_shadows);
-    let own = (!shared).then(|| {
-        Occluders::build(
-            if needs_bvh { &occluder_tris } else { &[] },
-            backend.layout(),
-            p.settings.bvh_quality,
-        )
-    });
+    // (Gathered only when a build of their own needs them.)
+    let occluder_tris = if needs_bvh && !shared {
+        plan::occluder_triangles(&p.scene)
+    } else {
+        Vec::new()
+    };
+    let own = (!shared)
+        .then(|| Occluders::build(&occluder_tris, backend.layout(), p.settings.bvh_quality));
     let occluders = own.as_ref().unwrap_or(&probe);
     p.timings.insert("bvh".into(), lap(&mut t));
     let (samples, dropped, validity_s) = texel_samples_with(p, &probe);
@@ -366,11 +366,7 @@ pub fn bake_prepared_on(
             .warnings
             .push(format!("GPU bake failed ({e:#}); re-baked on the CPU"));
         backend = Box::new(CpuBackend);
-        let occ = Occluders::build(
-            if needs_bvh { &occluder_tris } else { &[] },
-            backend.layout(),
-            p.settings.bvh_quality,
-        );
+        let occ = Occluders::build(&occluder_tris, backend.layout(), p.settings.bvh_quality);
         let input = BakeInput {
             occluders: &occ,
             ..input

@@ -10,7 +10,7 @@
 //! reach two texels, so only geometry that matters at the lightmap's resolution counts.
 //! Cost on zdm2 (28.5 M samples): see README, "Performance".
 
-use crate::bvh::{Occluders, offset_ray_origin};
+use crate::bvh::{NO_OCCLUDER, Occluders, offset_ray_origin};
 use crate::lights::{hash_to_unit, orthonormal_basis, sin_cos_turns};
 use crate::raster::{Origin, Sample, Samples, Texel};
 use glam::Vec3;
@@ -51,25 +51,44 @@ fn probe_dirs(s: &Sample) -> [Vec3; PROBES as usize] {
 
 /// The nearest hit of each probe within `reach` (world units): its distance, and whether it is
 /// a back face (the triangle's winding faces away from the probe).
+/// `cache` holds one hit-cache slot per probe ([`Occluders::closest_cached`]): a neighbouring
+/// sample's probe mostly meets the same triangle, which then bounds the search.
 fn probe_hits(
     s: &Sample,
     all: &Occluders,
     reach: f32,
     scene_scale: f32,
+    cache: &mut Cache,
 ) -> [Option<(f32, bool)>; PROBES as usize] {
     let ng = Vec3::from(s.geo_normal);
     let origin = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-    probe_dirs(s).map(|dir| {
-        all.closest(origin, dir, reach).map(|(t, i)| {
-            let [a, b, c] = all.tris[i];
-            (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
-        })
+    let dirs = probe_dirs(s);
+    std::array::from_fn(|k| {
+        let dir = dirs[k];
+        all.closest_cached(origin, dir, reach, &mut cache[k])
+            .map(|(t, i)| {
+                let [a, b, c] = all.tris[i];
+                (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
+            })
     })
 }
 
+/// Hit-cache slots, one per probe, for a run of neighbouring samples.
+type Cache = [u32; PROBES as usize];
+const EMPTY: Cache = [NO_OCCLUDER; PROBES as usize];
+/// Samples or texels per run: fixed, so the caches (and so the rare tie between two
+/// triangles at exactly one distance) do not depend on how rayon splits the work.
+const RUN: usize = 4096;
+
 /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
-pub fn inside(s: &Sample, all: &Occluders, texel_size: f32, scene_scale: f32) -> bool {
-    probe_hits(s, all, REACH_TEXELS * texel_size, scene_scale)
+pub fn inside(
+    s: &Sample,
+    all: &Occluders,
+    texel_size: f32,
+    scene_scale: f32,
+    cache: &mut Cache,
+) -> bool {
+    probe_hits(s, all, REACH_TEXELS * texel_size, scene_scale, cache)
         .iter()
         .any(|h| h.is_some_and(|(_, back)| back))
 }
@@ -78,8 +97,14 @@ pub fn inside(s: &Sample, all: &Occluders, texel_size: f32, scene_scale: f32) ->
 /// SCREEN_TEXELS, is the first sample inside). The nearest hit within SCREEN_TEXELS, when it is
 /// closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes answers
 /// both, so a texel with one sample costs PROBES rays, not twice that.
-fn screen(s: &Sample, all: &Occluders, texel_size: f32, scene_scale: f32) -> (bool, bool) {
-    let hits = probe_hits(s, all, SCREEN_TEXELS * texel_size, scene_scale);
+fn screen(
+    s: &Sample,
+    all: &Occluders,
+    texel_size: f32,
+    scene_scale: f32,
+    cache: &mut Cache,
+) -> (bool, bool) {
+    let hits = probe_hits(s, all, SCREEN_TEXELS * texel_size, scene_scale, cache);
     let reach = REACH_TEXELS * texel_size;
     let near = hits.iter().any(Option::is_some);
     let inside = hits
@@ -105,30 +130,41 @@ pub fn drop_invalid(
     // here, at PROBES short rays each.
     let screened: Vec<(bool, bool)> = samples
         .texels
-        .par_iter()
-        .map(|t| {
-            let s = &samples.samples[t.first as usize];
-            if t.count == 1 {
-                // Nothing to screen for: the one sample's own probes (shorter) decide.
-                (true, inside(s, all, texel_size, scene_scale))
-            } else {
-                screen(s, all, texel_size, scene_scale)
-            }
+        .par_chunks(RUN)
+        .flat_map_iter(|run| {
+            let mut cache = EMPTY;
+            run.iter()
+                .map(|t| {
+                    let s = &samples.samples[t.first as usize];
+                    if t.count == 1 {
+                        // Nothing to screen for: the one sample's own probes (shorter) decide.
+                        (true, inside(s, all, texel_size, scene_scale, &mut cache))
+                    } else {
+                        screen(s, all, texel_size, scene_scale, &mut cache)
+                    }
+                })
+                .collect::<Vec<_>>()
         })
         .collect();
     let bad: Vec<bool> = samples
         .samples
-        .par_iter()
+        .par_chunks(RUN)
         .enumerate()
-        .map(|(k, s)| {
-            let (near, first_inside) = screened[s.texel as usize];
-            if !near {
-                false
-            } else if k as u32 == samples.texels[s.texel as usize].first {
-                first_inside
-            } else {
-                inside(s, all, texel_size, scene_scale)
-            }
+        .flat_map_iter(|(r, run)| {
+            let mut cache = EMPTY;
+            run.iter()
+                .enumerate()
+                .map(|(k, s)| {
+                    let (near, first_inside) = screened[s.texel as usize];
+                    if !near {
+                        false
+                    } else if (r * RUN + k) as u32 == samples.texels[s.texel as usize].first {
+                        first_inside
+                    } else {
+                        inside(s, all, texel_size, scene_scale, &mut cache)
+                    }
+                })
+                .collect::<Vec<_>>()
         })
         .collect();
     let n_bad = bad.iter().filter(|b| **b).count();

@@ -200,8 +200,50 @@ pub const NO_OCCLUDER: u32 = u32::MAX;
 impl Occluders {
     /// The nearest triangle hit in (0, tmax) and its distance, world units (CPU layouts).
     pub fn closest(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<(f32, usize)> {
+        let mut none = NO_OCCLUDER;
+        self.closest_cached(origin, dir, tmax, &mut none)
+    }
+
+    /// [`closest`](Self::closest) with a hit cache: the triangle `cache` names (the previous
+    /// neighbouring ray's nearest hit) is tested first, and when it is hit the traversal only
+    /// looks for something nearer, a much shorter segment. The answer is the nearest hit either
+    /// way; only between triangles at exactly the same distance may it name the cached one.
+    /// `cache` is updated to the answer.
+    pub fn closest_cached(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        tmax: f32,
+        cache: &mut u32,
+    ) -> Option<(f32, usize)> {
         let (o, tm) = (origin * self.space, tmax * self.space);
         let wr = WatertightRay::new(o.into(), dir.into(), tm);
+        let mut bound = tm;
+        let mut cached = None;
+        if let Some(t) = self.tris.get(*cache as usize) {
+            let d = wr.intersect(t[0], t[1], t[2]);
+            if d < tm {
+                bound = d;
+                cached = Some((d, *cache as usize));
+            }
+        }
+        let nearer = self.nearest_within(&wr, o, dir, bound);
+        let best = nearer.or(cached);
+        if let Some((_, i)) = best {
+            *cache = i as u32;
+        }
+        best.map(|(t, i)| (t / self.space, i))
+    }
+
+    /// The nearest hit in (0, bound), occlusion space.
+    fn nearest_within(
+        &self,
+        wr: &WatertightRay,
+        o: Vec3,
+        dir: Vec3,
+        bound: f32,
+    ) -> Option<(f32, usize)> {
+        let tm = bound;
         let ray = Ray::new(o.into(), dir.into(), 0.0, tm);
         let tris = &self.tris;
         let test = |_: &Ray, i: usize| {
@@ -214,7 +256,7 @@ impl Occluders {
             Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
             Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
         };
-        (found && hit.t < tm).then(|| (hit.t / self.space, hit.primitive_id as usize))
+        (found && hit.t < tm).then_some((hit.t, hit.primitive_id as usize))
     }
 }
 
@@ -292,6 +334,52 @@ mod bvh_test {
             }
         }
         assert!(hits > 1000 && misses > 1000, "{hits} hits, {misses} misses");
+    }
+
+    #[test]
+    fn the_hit_cache_finds_the_nearest_hit() {
+        // Stacked quads at random heights: rays upwards meet several; the cached search must
+        // return the same nearest distance as the plain one, whatever the cache holds.
+        let mut tris = Vec::new();
+        let mut h = 5u32;
+        let mut r = || {
+            h = crate::lights::pcg_hash(h);
+            crate::lights::hash_to_unit(h)
+        };
+        for k in 0..300 {
+            let (x, z, y) = (r() * 2.0 - 1.0, r() * 2.0 - 1.0, 0.2 + 2.0 * r());
+            let q = 0.3;
+            let (a, b, c, d) = (
+                Vec3::new(x - q, y, z - q),
+                Vec3::new(x + q, y + 0.1 * (k % 3) as f32, z - q),
+                Vec3::new(x + q, y, z + q),
+                Vec3::new(x - q, y, z + q),
+            );
+            tris.push([a, b, c]);
+            tris.push([a, c, d]);
+        }
+        let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
+        let mut cache = NO_OCCLUDER;
+        let mut hits = 0;
+        for k in 0..20_000 {
+            let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
+            let dir = Vec3::new(r() - 0.5, 2.0, r() - 0.5).normalize();
+            if k % 89 == 0 {
+                cache = (r() * occ.tris.len() as f32) as u32;
+            }
+            let plain = occ.closest(o, dir, 3.0);
+            let cached = occ.closest_cached(o, dir, 3.0, &mut cache);
+            assert_eq!(
+                plain.map(|p| p.0.to_bits()),
+                cached.map(|c| c.0.to_bits()),
+                "ray {k}"
+            );
+            if let Some((_, i)) = cached {
+                assert_eq!(cache, i as u32);
+                hits += 1;
+            }
+        }
+        assert!(hits > 5_000, "{hits} hits");
     }
 
     #[test]
