@@ -218,6 +218,17 @@ struct Sweep {
     runs: Vec<Run>,
 }
 
+impl Sweep {
+    fn new(name: &'static str, knob: &'static str) -> Self {
+        Sweep {
+            name,
+            knob,
+            xs: Vec::new(),
+            runs: Vec::new(),
+        }
+    }
+}
+
 fn report(s: &Sweep) -> (f64, f64) {
     println!("\n### {}\n", s.name);
     println!(
@@ -262,12 +273,7 @@ fn main() -> Result<()> {
     );
     let mut summary = Vec::new();
 
-    let mut s = Sweep {
-        name: "Texels (density ×2 per step)",
-        knob: "texels/m",
-        xs: vec![],
-        runs: vec![],
-    };
+    let mut s = Sweep::new("Texels (density ×2 per step)", "texels/m");
     // The same level at ×2 resolution per step: density and page size double together.
     for k in 0..4 {
         let d = density / 2.0 * 2f32.powi(k);
@@ -283,12 +289,7 @@ fn main() -> Result<()> {
     s.knob = "texels";
     summary.push(("texels", report(&s), "1.0 ± 0.1"));
 
-    let mut s = Sweep {
-        name: "Lights (range-less point lights, unculled)",
-        knob: "lights",
-        xs: vec![],
-        runs: vec![],
-    };
+    let mut s = Sweep::new("Lights (range-less point lights, unculled)", "lights");
     for n in [1usize, 4, 16, 64] {
         let l = lights_file(&dir, n)?;
         s.xs.push(n as f64);
@@ -297,12 +298,7 @@ fn main() -> Result<()> {
     }
     summary.push(("lights", report(&s), "1.0 ± 0.1"));
 
-    let mut s = Sweep {
-        name: "Samples per texel",
-        knob: "samples/texel",
-        xs: vec![],
-        runs: vec![],
-    };
+    let mut s = Sweep::new("Samples per texel", "samples/texel");
     for n in [1u32, 4, 16, 64] {
         s.xs.push(n as f64);
         s.runs
@@ -310,12 +306,10 @@ fn main() -> Result<()> {
     }
     summary.push(("samples", report(&s), "1.0 ± 0.1"));
 
-    let mut s = Sweep {
-        name: "Triangles (the room subdivided, same TEXCOORD_1, --keep-uvs)",
-        knob: "triangles",
-        xs: vec![],
-        runs: vec![],
-    };
+    let mut s = Sweep::new(
+        "Triangles (the room subdivided, same TEXCOORD_1, --keep-uvs)",
+        "triangles",
+    );
     let base = pipeline::prepare(&job(&room, &dir, &four, density, 1, false))?;
     if base.atlas.pages != 1 {
         anyhow::bail!("the room needs one 2048² page at {density} texels/m for the triangle sweep");

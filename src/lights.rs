@@ -339,6 +339,16 @@ pub fn hash_to_unit(h: u32) -> f32 {
     (h >> 8) as f32 * (1.0 / 16_777_216.0)
 }
 
+/// Tests' deterministic stream of numbers in [0, 1): `pcg_hash` chained from `seed`.
+#[cfg(test)]
+pub(crate) fn unit_stream(seed: u32) -> impl FnMut() -> f32 {
+    let mut h = seed;
+    move || {
+        h = pcg_hash(h);
+        hash_to_unit(h)
+    }
+}
+
 /// Orthonormal basis around unit `n` (Duff et al., "Building an Orthonormal Basis, Revisited",
 /// JCGT 2017): branch-free, so both backends build the same frame.
 #[inline]

@@ -276,6 +276,27 @@ pub fn probe_bvh(p: &Prepared) -> Occluders {
     Occluders::build(&all_tris, crate::bvh::Layout::CwBvh, p.settings.bvh_quality)
 }
 
+/// The backend's occluder BVH, or `None` where the probe BVH ([`probe_bvh`]) is it: the same
+/// triangles (every instance casts shadows) in the same layout (CPU) — one build, not two.
+fn own_occluders(
+    scene: &Scene,
+    needs_bvh: bool,
+    layout: crate::bvh::Layout,
+    quality: crate::bvh::BuildQuality,
+) -> Option<Occluders> {
+    if !needs_bvh {
+        return Some(Occluders::build(&[], layout, quality));
+    }
+    if layout == crate::bvh::Layout::CwBvh && scene.instances.iter().all(|i| i.cast_shadows) {
+        return None;
+    }
+    Some(Occluders::build(
+        &plan::occluder_triangles(scene),
+        layout,
+        quality,
+    ))
+}
+
 /// [`texel_samples`] with the probe BVH given; the time returned is validity's.
 pub fn texel_samples_with(
     p: &Prepared,
@@ -314,19 +335,12 @@ pub fn bake_prepared_on(
     let mut t = Instant::now();
     let needs_bvh = p.plan.variant.shadows;
     let probe = probe_bvh(p);
-    // The probe BVH doubles as the occluders when they are the same triangles in the same
-    // layout (every instance casts shadows, CPU backend): one build, not two.
-    let shared = needs_bvh
-        && backend.layout() == crate::bvh::Layout::CwBvh
-        && p.scene.instances.iter().all(|i| i.cast_shadows);
-    // (Gathered only when a build of their own needs them.)
-    let occluder_tris = if needs_bvh && !shared {
-        plan::occluder_triangles(&p.scene)
-    } else {
-        Vec::new()
-    };
-    let own = (!shared)
-        .then(|| Occluders::build(&occluder_tris, backend.layout(), p.settings.bvh_quality));
+    let own = own_occluders(
+        &p.scene,
+        needs_bvh,
+        backend.layout(),
+        p.settings.bvh_quality,
+    );
     let occluders = own.as_ref().unwrap_or(&probe);
     p.timings.insert("bvh".into(), lap(&mut t));
     let (samples, dropped, validity_s) = texel_samples_with(p, &probe);
@@ -366,9 +380,14 @@ pub fn bake_prepared_on(
             .warnings
             .push(format!("GPU bake failed ({e:#}); re-baked on the CPU"));
         backend = Box::new(CpuBackend);
-        let occ = Occluders::build(&occluder_tris, backend.layout(), p.settings.bvh_quality);
+        let own = own_occluders(
+            &p.scene,
+            needs_bvh,
+            backend.layout(),
+            p.settings.bvh_quality,
+        );
         let input = BakeInput {
-            occluders: &occ,
+            occluders: own.as_ref().unwrap_or(&probe),
             ..input
         };
         result = backend.bake(&input, &report);

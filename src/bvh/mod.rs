@@ -243,8 +243,7 @@ impl Occluders {
         dir: Vec3,
         bound: f32,
     ) -> Option<(f32, usize)> {
-        let tm = bound;
-        let ray = Ray::new(o.into(), dir.into(), 0.0, tm);
+        let ray = Ray::new(o.into(), dir.into(), 0.0, bound);
         let tris = &self.tris;
         let test = |_: &Ray, i: usize| {
             let t = &tris[i];
@@ -256,7 +255,7 @@ impl Occluders {
             Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
             Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
         };
-        (found && hit.t < tm).then_some((hit.t, hit.primitive_id as usize))
+        (found && hit.t < bound).then_some((hit.t, hit.primitive_id as usize))
     }
 }
 
@@ -265,11 +264,16 @@ mod bvh_test {
     use super::*;
 
     fn quad(y: f32, half: f32) -> Vec<[Vec3; 3]> {
-        let a = Vec3::new(-half, y, -half);
-        let b = Vec3::new(half, y, -half);
-        let c = Vec3::new(half, y, half);
-        let d = Vec3::new(-half, y, half);
-        vec![[a, b, c], [a, c, d]]
+        quad_at(Vec3::new(0.0, y, 0.0), half, 0.0).to_vec()
+    }
+
+    /// A horizontal square around `c` (its +x−z corner raised by `lift`), as two triangles.
+    fn quad_at(c: Vec3, half: f32, lift: f32) -> [[Vec3; 3]; 2] {
+        let a = c + Vec3::new(-half, 0.0, -half);
+        let b = c + Vec3::new(half, lift, -half);
+        let cc = c + Vec3::new(half, 0.0, half);
+        let d = c + Vec3::new(-half, 0.0, half);
+        [[a, b, cc], [a, cc, d]]
     }
 
     #[test]
@@ -296,23 +300,11 @@ mod bvh_test {
         // A grid of small quads at random heights; rays from below towards random points above,
         // traced with a cache that carries over between rays (right, stale or wrong entries).
         let mut tris = Vec::new();
-        let mut h = 99u32;
-        let mut r = || {
-            h = crate::lights::pcg_hash(h);
-            crate::lights::hash_to_unit(h)
-        };
+        let mut r = crate::lights::unit_stream(99);
         for i in 0..20 {
             for j in 0..20 {
                 let (x, z, y) = (i as f32 * 0.1 - 1.0, j as f32 * 0.1 - 1.0, 0.5 + r());
-                let q = 0.04;
-                let (a, b, c, d) = (
-                    Vec3::new(x - q, y, z - q),
-                    Vec3::new(x + q, y, z - q),
-                    Vec3::new(x + q, y, z + q),
-                    Vec3::new(x - q, y, z + q),
-                );
-                tris.push([a, b, c]);
-                tris.push([a, c, d]);
+                tris.extend(quad_at(Vec3::new(x, y, z), 0.04, 0.0));
             }
         }
         let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
@@ -341,22 +333,10 @@ mod bvh_test {
         // Stacked quads at random heights: rays upwards meet several; the cached search must
         // return the same nearest distance as the plain one, whatever the cache holds.
         let mut tris = Vec::new();
-        let mut h = 5u32;
-        let mut r = || {
-            h = crate::lights::pcg_hash(h);
-            crate::lights::hash_to_unit(h)
-        };
+        let mut r = crate::lights::unit_stream(5);
         for k in 0..300 {
             let (x, z, y) = (r() * 2.0 - 1.0, r() * 2.0 - 1.0, 0.2 + 2.0 * r());
-            let q = 0.3;
-            let (a, b, c, d) = (
-                Vec3::new(x - q, y, z - q),
-                Vec3::new(x + q, y + 0.1 * (k % 3) as f32, z - q),
-                Vec3::new(x + q, y, z + q),
-                Vec3::new(x - q, y, z + q),
-            );
-            tris.push([a, b, c]);
-            tris.push([a, c, d]);
+            tris.extend(quad_at(Vec3::new(x, y, z), 0.3, 0.1 * (k % 3) as f32));
         }
         let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
         let mut cache = NO_OCCLUDER;

@@ -166,11 +166,8 @@ mod triangle_test {
 
     #[test]
     fn row_form_matches_the_papers_indexed_form_bit_for_bit() {
-        let mut h = 7u32;
-        let mut r = || {
-            h = crate::lights::pcg_hash(h);
-            crate::lights::hash_to_unit(h) * 2.0 - 1.0
-        };
+        let mut unit = crate::lights::unit_stream(7);
+        let mut r = || unit() * 2.0 - 1.0;
         let mut hits = 0;
         for _ in 0..200_000 {
             let o = vec3a(r(), r(), r()) * 3.0;

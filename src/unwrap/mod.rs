@@ -154,22 +154,9 @@ fn groups_of(
         .iter()
         .map(|&i| scene.instances[i].triangles.len())
         .sum();
-    let texels: f64 = baked
-        .iter()
-        .map(|&i| {
-            let inst = &scene.instances[i];
-            let s = inst.texel_density.unwrap_or(opts.texel_density) as f64;
-            let area: f64 = inst
-                .triangles
-                .iter()
-                .map(|t| {
-                    let [a, b, c] = t.map(|k| inst.positions[k as usize].as_dvec3());
-                    0.5 * (b - a).cross(c - a).length()
-                })
-                .sum();
-            area * s * s
-        })
-        .sum();
+    // `baked` is every instance that gets a lightmap, as `baked_area` counts them.
+    let d = opts.texel_density as f64;
+    let texels = scene.baked_area(opts.texel_density) * d * d;
     let by_pages = (texels / (min_pages * (opts.page_size as f64).powi(2))).floor();
     let n = total
         .div_ceil(group_triangles)
