@@ -13,7 +13,10 @@
 //! - triangles: the room's unwrapped mesh subdivided m² times per triangle (≈ 10k → 600k
 //!   triangles) with the same TEXCOORD_1, baked with --keep-uvs so texels stay fixed.
 //!
-//!     cargo run --release --example bench_scaling [-- --density 16] [--quick]
+//! ```text
+//! cargo run --release --example bench_scaling [-- --density 16] [--quick]
+//!     [--only texels|lights|samples|triangles] [--bvh fastest|fast|medium|slow]
+//! ```
 use anyhow::Result;
 use glam::Vec3;
 use lumel::pipeline::{self, Job};
@@ -60,6 +63,9 @@ fn lights_file(dir: &Path, n: usize) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// `--bvh`: the BVH build quality for every bake (default: the preset's).
+static BVH: std::sync::OnceLock<Option<lumel::bvh::BuildQuality>> = std::sync::OnceLock::new();
+
 fn job(input: &Path, dir: &Path, lights: &Path, density: f32, samples: u32, keep: bool) -> Job {
     job_paged(input, dir, lights, density, samples, keep, 2048)
 }
@@ -82,6 +88,7 @@ fn job_paged(
             samples: Some(samples),
             page_size: Some(page),
             keep_uvs: keep,
+            bvh_quality: BVH.get().copied().flatten(),
             ..Default::default()
         },
         lights: Some(lights.to_path_buf()),
@@ -262,6 +269,18 @@ fn main() -> Result<()> {
         .and_then(|i| args.get(i + 1))
         .map_or(Ok(16.0), |s| s.parse())?;
     let quick = args.iter().any(|a| a == "--quick");
+    let arg = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+    };
+    // `--only texels|lights|samples|triangles`: one sweep.
+    let only = arg("--only").cloned();
+    let runs = |name: &str| only.as_deref().is_none_or(|o| o == name);
+    let bvh = arg("--bvh")
+        .map(|q| serde_json::from_value(json!(q)))
+        .transpose()?;
+    BVH.set(bvh).ok();
     let repeat = if quick { 1 } else { 3 };
     let dir = std::env::temp_dir().join(format!("lumel-bench-scaling-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -273,59 +292,69 @@ fn main() -> Result<()> {
     );
     let mut summary = Vec::new();
 
-    let mut s = Sweep::new("Texels (density ×2 per step)", "texels/m");
-    // The same level at ×2 resolution per step: density and page size double together.
-    for k in 0..4 {
-        let d = density / 2.0 * 2f32.powi(k);
-        let page = 256 << k;
-        s.xs.push(d as f64);
-        s.runs.push(bake(
-            &job_paged(&room, &dir, &four, d, 1, false, page),
-            repeat,
-        )?);
+    if runs("texels") {
+        let mut s = Sweep::new("Texels (density ×2 per step)", "texels/m");
+        // The same level at ×2 resolution per step: density and page size double together.
+        for k in 0..4 {
+            let d = density / 2.0 * 2f32.powi(k);
+            let page = 256 << k;
+            s.xs.push(d as f64);
+            s.runs.push(bake(
+                &job_paged(&room, &dir, &four, d, 1, false, page),
+                repeat,
+            )?);
+        }
+        // Fit against texels themselves, not density.
+        s.xs = s.runs.iter().map(|r| r.texels as f64).collect();
+        s.knob = "texels";
+        summary.push(("texels", report(&s), "1.0 ± 0.1"));
     }
-    // Fit against texels themselves, not density.
-    s.xs = s.runs.iter().map(|r| r.texels as f64).collect();
-    s.knob = "texels";
-    summary.push(("texels", report(&s), "1.0 ± 0.1"));
 
-    let mut s = Sweep::new("Lights (range-less point lights, unculled)", "lights");
-    for n in [1usize, 4, 16, 64] {
-        let l = lights_file(&dir, n)?;
-        s.xs.push(n as f64);
-        s.runs
-            .push(bake(&job(&room, &dir, &l, density, 1, false), repeat)?);
+    if runs("lights") {
+        let mut s = Sweep::new("Lights (range-less point lights, unculled)", "lights");
+        for n in [1usize, 4, 16, 64] {
+            let l = lights_file(&dir, n)?;
+            s.xs.push(n as f64);
+            s.runs
+                .push(bake(&job(&room, &dir, &l, density, 1, false), repeat)?);
+        }
+        summary.push(("lights", report(&s), "1.0 ± 0.1"));
     }
-    summary.push(("lights", report(&s), "1.0 ± 0.1"));
 
-    let mut s = Sweep::new("Samples per texel", "samples/texel");
-    for n in [1u32, 4, 16, 64] {
-        s.xs.push(n as f64);
-        s.runs
-            .push(bake(&job(&room, &dir, &four, density, n, false), repeat)?);
+    if runs("samples") {
+        let mut s = Sweep::new("Samples per texel", "samples/texel");
+        for n in [1u32, 4, 16, 64] {
+            s.xs.push(n as f64);
+            s.runs
+                .push(bake(&job(&room, &dir, &four, density, n, false), repeat)?);
+        }
+        summary.push(("samples", report(&s), "1.0 ± 0.1"));
     }
-    summary.push(("samples", report(&s), "1.0 ± 0.1"));
 
-    let mut s = Sweep::new(
-        "Triangles (the room subdivided, same TEXCOORD_1, --keep-uvs)",
-        "triangles",
-    );
-    let base = pipeline::prepare(&job(&room, &dir, &four, density, 1, false))?;
-    if base.atlas.pages != 1 {
-        anyhow::bail!("the room needs one 2048² page at {density} texels/m for the triangle sweep");
+    if runs("triangles") {
+        let mut s = Sweep::new(
+            "Triangles (the room subdivided, same TEXCOORD_1, --keep-uvs)",
+            "triangles",
+        );
+        let base = pipeline::prepare(&job(&room, &dir, &four, density, 1, false))?;
+        if base.atlas.pages != 1 {
+            anyhow::bail!(
+                "the room needs one 2048² page at {density} texels/m for the triangle sweep"
+            );
+        }
+        let steps: &[usize] = if quick {
+            &[9, 18, 36]
+        } else {
+            &[9, 18, 36, 72]
+        };
+        for &m in steps {
+            let level = subdivided(&dir, &base, m)?;
+            let r = bake(&job(&level, &dir, &four, density, 1, true), repeat)?;
+            s.xs.push(r.triangles as f64);
+            s.runs.push(r);
+        }
+        summary.push(("triangles", report(&s), "≤ 0.3"));
     }
-    let steps: &[usize] = if quick {
-        &[9, 18, 36]
-    } else {
-        &[9, 18, 36, 72]
-    };
-    for &m in steps {
-        let level = subdivided(&dir, &base, m)?;
-        let r = bake(&job(&level, &dir, &four, density, 1, true), repeat)?;
-        s.xs.push(r.triangles as f64);
-        s.runs.push(r);
-    }
-    summary.push(("triangles", report(&s), "≤ 0.3"));
 
     println!(
         "\n### Summary\n\n| knob | exponent, whole bake | exponent, shading stage | goal |\n|---|---:|---:|---|"

@@ -99,10 +99,13 @@ fn intersect(r: WatertightRay, v0: vec3f, v1: vec3f, v2: vec3f) -> bool {
     return t > 0.0 && t < r.tmax * det;
 }
 
+// obvhs's safe_inverse as the CPU traversal sees it (bvh::traversal_dir makes -0.0 +0.0): a zero
+// component inverts to +1/eps. (WGSL's sign(0) is 0, which made every slab of that axis empty
+// at t = 0: a ray along an axis missed every node it did not start in.)
 fn safe_inverse(x: f32) -> f32 {
     let eps = 1.1920929e-7;
     if abs(x) <= eps {
-        return sign(x) / eps;
+        return select(1.0, -1.0, x < 0.0) / eps;
     }
     return 1.0 / x;
 }

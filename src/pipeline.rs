@@ -262,32 +262,49 @@ pub struct Baked {
 /// the bake evaluates, and what `lumel inspect` counts.
 pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped, f64) {
     let t = Instant::now();
-    let probe = probe_bvh(p);
+    let mut probe = probe_bvh(p);
     let built = t.elapsed().as_secs_f64();
-    let (s, d, v) = texel_samples_with(p, &probe);
+    let (s, d, v) = texel_samples_with(p, &mut probe);
     (s, d, v + built)
 }
 
 /// The BVH validity probes: every triangle, not only shadow casters, as a CPU layout at the
-/// level's BVH quality — whatever the backend, so both drop the same samples. Where every
-/// triangle casts shadows it is also the CPU backend's occluder BVH (built once).
+/// level's BVH quality — whatever the backend, so both drop the same samples — with box
+/// queries for validity's neighbourhoods (dropped after validity). Where every triangle casts
+/// shadows it is also the CPU backend's occluder BVH (built once).
 pub fn probe_bvh(p: &Prepared) -> Occluders {
     let all_tris = plan::triangles(&p.scene, |_| true);
-    Occluders::build(&all_tris, crate::bvh::Layout::CwBvh, p.settings.bvh_quality)
+    Occluders::build_with_box_queries(&all_tris, cpu_layout(p), p.settings.bvh_quality)
+}
+
+/// The CPU BVH layout for this bake, from about how many rays it traces (each sample's
+/// validity probes and a shadow ray per light; samples from the lightmapped area) per triangle:
+/// a level with more triangles than its lightmap has texels skips the CWBVH conversion.
+pub fn cpu_layout(p: &Prepared) -> crate::bvh::Layout {
+    let d = p.settings.texel_density as f64;
+    let samples = p.scene.baked_area(p.settings.texel_density) * d * d * p.settings.samples as f64;
+    let per_sample = crate::validity::PROBES as f64 + p.plan.light_data.len() as f64;
+    crate::bvh::cpu_layout(samples * per_sample, p.scene.triangle_count())
 }
 
 /// The backend's occluder BVH, or `None` where the probe BVH ([`probe_bvh`]) is it: the same
-/// triangles (every instance casts shadows) in the same layout (CPU) — one build, not two.
+/// triangles (every instance casts shadows) for a CPU backend — one build, not two. A CPU
+/// backend's own BVH takes the probe BVH's layout ([`cpu_layout`]).
 fn own_occluders(
     scene: &Scene,
     needs_bvh: bool,
     layout: crate::bvh::Layout,
+    probe: &Occluders,
     quality: crate::bvh::BuildQuality,
 ) -> Option<Occluders> {
+    let layout = match layout {
+        crate::bvh::Layout::Bvh2 => layout,
+        _ => probe.layout(),
+    };
     if !needs_bvh {
         return Some(Occluders::build(&[], layout, quality));
     }
-    if layout == crate::bvh::Layout::CwBvh && scene.instances.iter().all(|i| i.cast_shadows) {
+    if layout == probe.layout() && scene.instances.iter().all(|i| i.cast_shadows) {
         return None;
     }
     Some(Occluders::build(
@@ -297,10 +314,11 @@ fn own_occluders(
     ))
 }
 
-/// [`texel_samples`] with the probe BVH given; the time returned is validity's.
+/// [`texel_samples`] with the probe BVH given (its box queries are dropped once used); the
+/// time returned is validity's.
 pub fn texel_samples_with(
     p: &Prepared,
-    probe: &Occluders,
+    probe: &mut Occluders,
 ) -> (Samples, crate::validity::Dropped, f64) {
     let mut samples = if p.trace_samples {
         raster::rasterize_traced(&p.scene, &p.atlas, p.settings.samples)
@@ -314,6 +332,7 @@ pub fn texel_samples_with(
         1.0 / p.settings.texel_density,
         p.scene.extent(),
     );
+    probe.drop_box_queries();
     (samples, dropped, t.elapsed().as_secs_f64())
 }
 
@@ -334,16 +353,17 @@ pub fn bake_prepared_on(
 ) -> Result<Baked> {
     let mut t = Instant::now();
     let needs_bvh = p.plan.variant.shadows;
-    let probe = probe_bvh(p);
+    let mut probe = probe_bvh(p);
     let own = own_occluders(
         &p.scene,
         needs_bvh,
         backend.layout(),
+        &probe,
         p.settings.bvh_quality,
     );
-    let occluders = own.as_ref().unwrap_or(&probe);
     p.timings.insert("bvh".into(), lap(&mut t));
-    let (samples, dropped, validity_s) = texel_samples_with(p, &probe);
+    let (samples, dropped, validity_s) = texel_samples_with(p, &mut probe);
+    let occluders = own.as_ref().unwrap_or(&probe);
     let raster_s = lap(&mut t);
     p.timings.insert("validity".into(), validity_s);
     p.timings.insert("raster".into(), raster_s - validity_s);
@@ -384,6 +404,7 @@ pub fn bake_prepared_on(
             &p.scene,
             needs_bvh,
             backend.layout(),
+            &probe,
             p.settings.bvh_quality,
         );
         let input = BakeInput {

@@ -32,7 +32,8 @@ pub struct Sample {
 }
 
 /// A covered texel and its run of samples.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct Texel {
     pub page: u32,
     pub x: u32,
@@ -46,6 +47,9 @@ pub struct Samples {
     pub texels: Vec<Texel>,
     /// Where each sample lies on the source mesh (only from [`rasterize_traced`]).
     pub origins: Vec<Origin>,
+    /// Each sample's triangle, numbered in rasterisation order (instance, triangle): samples
+    /// of one triangle share `validity`'s neighbourhood. Emptied by `validity`.
+    pub triangles: Vec<u32>,
 }
 
 /// A sample's place on its source triangle: `accuracy` finds the same surface point in an
@@ -141,28 +145,70 @@ fn closest_point(t: &[Vec2; 3], q: Vec2) -> ([f32; 3], f32) {
     (b, best.1)
 }
 
-/// Does the unit texel square at (x, y) overlap the triangle? (Separating-axis test.)
-fn overlaps(t: &[Vec2; 3], x: f32, y: f32) -> bool {
-    let lo = Vec2::new(x, y);
-    let hi = lo + Vec2::ONE;
-    let corners = [lo, Vec2::new(hi.x, lo.y), hi, Vec2::new(lo.x, hi.y)];
+/// The x-extent of the triangle's part inside the row strip y0 ≤ y ≤ y0 + 1 (`None` where it
+/// misses the strip). The part is convex, so the texels of the row it overlaps are exactly the
+/// unit squares whose x-range meets this extent: the texel coverage costs one clip per row
+/// instead of a separating-axis test per texel.
+fn row_span(t: &[Vec2; 3], y0: f32) -> Option<(f32, f32)> {
+    let y1 = y0 + 1.0;
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    let mut take = |x: f32| {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    };
     for k in 0..3 {
-        let e = t[(k + 1) % 3] - t[k];
-        let axis = Vec2::new(-e.y, e.x);
-        let d = [t[0].dot(axis), t[1].dot(axis), t[2].dot(axis)];
-        let (tmin, tmax) = (d[0].min(d[1]).min(d[2]), d[0].max(d[1]).max(d[2]));
-        let (mut bmin, mut bmax) = (f32::INFINITY, f32::NEG_INFINITY);
-        for c in &corners {
-            let v = c.dot(axis);
-            bmin = bmin.min(v);
-            bmax = bmax.max(v);
+        let (a, b) = (t[k], t[(k + 1) % 3]);
+        if a.y >= y0 && a.y <= y1 {
+            take(a.x);
         }
-        if bmax < tmin || bmin > tmax {
-            return false;
+        // Where the edge crosses the strip's two boundaries.
+        if a.y != b.y {
+            for yb in [y0, y1] {
+                if (a.y - yb) * (b.y - yb) < 0.0 {
+                    take(a.x + (yb - a.y) * ((b.x - a.x) / (b.y - a.y)));
+                }
+            }
         }
     }
-    true
+    (lo <= hi).then_some((lo, hi))
 }
+
+/// The texel columns and rows of the triangle's bounding box on a `size`² page (at least one of
+/// each; a box edge on a texel boundary does not take the texel beyond it).
+fn texel_box(t: &[Vec2; 3], size: u32) -> (std::ops::Range<u32>, std::ops::Range<u32>) {
+    let (lo, hi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+    let range = |lo: f32, hi: f32| {
+        let a = lo.floor().max(0.0) as u32;
+        a..(hi.ceil() as u32).min(size).max(a + 1).min(size)
+    };
+    (range(lo.x, hi.x), range(lo.y, hi.y))
+}
+
+/// Every texel of the triangle's box, in `rows`, that the triangle overlaps (touching counts),
+/// row by row, left to right.
+fn covered_texels(
+    t: &[Vec2; 3],
+    size: u32,
+    rows: std::ops::Range<u32>,
+    mut emit: impl FnMut(u32, u32),
+) {
+    let (cols, box_rows) = texel_box(t, size);
+    for y in rows.start.max(box_rows.start)..rows.end.min(box_rows.end) {
+        let Some((lo, hi)) = row_span(t, y as f32) else {
+            continue;
+        };
+        // Texels [x, x + 1] meeting [lo, hi]: x + 1 ≥ lo and x ≤ hi.
+        let x0 = ((lo.ceil() - 1.0).max(0.0) as u32).max(cols.start);
+        let x1 = ((hi.floor() + 1.0).max(0.0) as u32).min(cols.end);
+        for x in x0..x1 {
+            emit(x, y);
+        }
+    }
+}
+
+/// Rows of a triangle's bounding box rasterised as one piece of work (large triangles split
+/// so both cores share them).
+const BAND_ROWS: u32 = 16;
 
 /// Generate the samples of every covered texel of the atlas.
 pub fn rasterize(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) -> Samples {
@@ -177,45 +223,50 @@ pub fn rasterize_traced(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) ->
 fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: bool) -> Samples {
     let size = atlas.page_size;
     // Gather triangles in a fixed order (instance, triangle).
-    let mut tris = Vec::new();
-    for iu in &atlas.instances {
-        let inst = &scene.instances[iu.instance];
-        for (t, &face) in iu.triangles.iter().zip(&iu.faces) {
-            let v = t.map(|k| iu.vertices[k as usize]);
-            tris.push(UvTri {
-                uv: v.map(|v| v.uv),
-                p: v.map(|v| inst.positions[v.xref as usize]),
-                n: v.map(|v| inst.normals[v.xref as usize]),
-                material: inst.material,
-                page: v[0].page,
-                instance: iu.instance as u32,
-                face,
-            });
-        }
-    }
-    // (texel key, triangle) pairs, sorted: texels in page/row/column order, candidates in
-    // triangle order.
-    let mut pairs: Vec<(u64, u32)> = tris
+    let tris: Vec<UvTri> = atlas
+        .instances
         .par_iter()
-        .enumerate()
-        .flat_map_iter(|(ti, t)| {
-            let lo = t.uv[0].min(t.uv[1]).min(t.uv[2]);
-            let hi = t.uv[0].max(t.uv[1]).max(t.uv[2]);
-            let x0 = (lo.x.floor().max(0.0)) as u32;
-            let y0 = (lo.y.floor().max(0.0)) as u32;
-            let x1 = (hi.x.ceil() as u32).min(size);
-            let y1 = (hi.y.ceil() as u32).min(size);
-            let mut out = Vec::new();
-            for y in y0..y1.max(y0 + 1).min(size) {
-                for x in x0..x1.max(x0 + 1).min(size) {
-                    if overlaps(&t.uv, x as f32, y as f32) {
-                        out.push((key(t.page, x, y), ti as u32));
-                    }
+        .flat_map_iter(|iu| {
+            let inst = &scene.instances[iu.instance];
+            iu.triangles.iter().zip(&iu.faces).map(move |(t, &face)| {
+                let v = t.map(|k| iu.vertices[k as usize]);
+                UvTri {
+                    uv: v.map(|v| v.uv),
+                    p: v.map(|v| inst.positions[v.xref as usize]),
+                    n: v.map(|v| inst.normals[v.xref as usize]),
+                    material: inst.material,
+                    page: v[0].page,
+                    instance: iu.instance as u32,
+                    face,
                 }
-            }
-            out.into_iter()
+            })
         })
         .collect();
+    // (texel key, triangle) pairs, sorted: texels in page/row/column order, candidates in
+    // triangle order. Work comes in bands of rows of each triangle.
+    let bands: Vec<(u32, u32)> = tris
+        .iter()
+        .enumerate()
+        .flat_map(|(ti, t)| {
+            let (_, rows) = texel_box(&t.uv, size);
+            rows.step_by(BAND_ROWS as usize)
+                .map(move |y| (ti as u32, y))
+        })
+        .collect();
+    let mut pairs: Vec<(u64, u32)> = bands
+        .par_chunks(1024)
+        .map(|bands| {
+            let mut out = Vec::new();
+            for &(ti, y0) in bands {
+                let t = &tris[ti as usize];
+                covered_texels(&t.uv, size, y0..y0 + BAND_ROWS, |x, y| {
+                    out.push((key(t.page, x, y), ti))
+                });
+            }
+            out
+        })
+        .collect::<Vec<_>>()
+        .concat();
     pairs.par_sort_unstable();
 
     // Group runs of equal texel keys.
@@ -230,26 +281,37 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         s = e;
     }
 
-    // Texels in chunks (one allocation per chunk, not per texel), concatenated in order.
-    let spt = samples_per_texel.max(1);
-    let parts: Vec<(Vec<Sample>, Vec<Origin>, Vec<Texel>)> = groups
-        .par_chunks(4096)
-        .map(|chunk| {
-            let mut samples = Vec::with_capacity(chunk.len() * spt as usize);
+    // Texels in chunks of CHUNK, each written straight into its slot of the result: a texel has
+    // at most `spt` samples (one where every sub-sample misses), so chunk c's samples fit in
+    // [c·CHUNK·spt, (c + 1)·CHUNK·spt); the slots are closed up afterwards (no move at all at one
+    // sample per texel). Writing in place, not concatenating, spreads a fresh allocation's page
+    // faults over the cores and copies nothing.
+    let spt = samples_per_texel.max(1) as usize;
+    const CHUNK: usize = 4096;
+    let mut samples: Vec<Sample> = bytemuck::zeroed_vec(groups.len() * spt);
+    let mut triangles: Vec<u32> = bytemuck::zeroed_vec(groups.len() * spt);
+    let mut texels: Vec<Texel> = bytemuck::zeroed_vec(groups.len());
+    let written: Vec<(usize, Vec<Origin>)> = groups
+        .par_chunks(CHUNK)
+        .zip(samples.par_chunks_mut(CHUNK * spt))
+        .zip(triangles.par_chunks_mut(CHUNK * spt))
+        .zip(texels.par_chunks_mut(CHUNK))
+        .enumerate()
+        .map(|(c, (((chunk, out_s), out_f), out_t))| {
+            let mut n = 0;
             let mut origins = Vec::new();
-            let mut texels = Vec::with_capacity(chunk.len());
-            for &(s, e) in chunk {
+            for (k, &(s, e)) in chunk.iter().enumerate() {
                 let (page, x, y) = unkey(pairs[s].0);
                 let seed = texel_seed(page, x, y);
                 let cands = &pairs[s..e];
-                let first = samples.len();
-                let push = |samples: &mut Vec<Sample>,
-                            origins: &mut Vec<Origin>,
-                            t: &UvTri,
-                            b: [f32; 3],
-                            seed: u32| {
+                let first = n;
+                let texel = (c * CHUNK + k) as u32;
+                let mut push = |ti: u32, b: [f32; 3], seed: u32| {
+                    let t = &tris[ti as usize];
                     let (sm, b) = make_sample(t, b, seed);
-                    samples.push(sm);
+                    out_s[n] = Sample { texel, ..sm };
+                    out_f[n] = ti;
+                    n += 1;
                     if traced {
                         origins.push(Origin {
                             instance: t.instance,
@@ -258,25 +320,21 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                         });
                     }
                 };
-                for i in 0..spt {
+                let mut placed = false;
+                for i in 0..spt as u32 {
                     let q = Vec2::new(x as f32, y as f32) + subsample(i, samples_per_texel, seed);
                     for &(_, ti) in cands {
                         let t = &tris[ti as usize];
                         if let Some(b) = barycentric(&t.uv, q)
                             && b.iter().all(|&w| w >= 0.0)
                         {
-                            push(
-                                &mut samples,
-                                &mut origins,
-                                t,
-                                b,
-                                pcg_hash(seed.wrapping_add(i)),
-                            );
+                            push(ti, b, pcg_hash(seed.wrapping_add(i)));
+                            placed = true;
                             break;
                         }
                     }
                 }
-                if samples.len() == first {
+                if !placed {
                     let c = Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
                     let mut best: Option<([f32; 3], f32, u32)> = None;
                     for &(_, ti) in cands {
@@ -286,50 +344,41 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                         }
                     }
                     if let Some((b, _, ti)) = best {
-                        push(
-                            &mut samples,
-                            &mut origins,
-                            &tris[ti as usize],
-                            b,
-                            pcg_hash(seed),
-                        );
+                        push(ti, b, pcg_hash(seed));
                     }
                 }
-                texels.push(Texel {
+                out_t[k] = Texel {
                     page,
                     x,
                     y,
                     first: first as u32,
-                    count: (samples.len() - first) as u32,
-                });
+                    count: (n - first) as u32,
+                };
             }
-            (samples, origins, texels)
+            (n, origins)
         })
         .collect();
-
-    let total: usize = parts.iter().map(|p| p.0.len()).sum();
-    let mut samples = Vec::with_capacity(total);
-    let mut origins = Vec::with_capacity(if traced { total } else { 0 });
-    let mut texels = Vec::with_capacity(groups.len());
-    for (s, o, t) in parts {
-        let base_s = samples.len() as u32;
-        samples.extend(s);
-        origins.extend(o);
-        texels.extend(t.into_iter().map(|mut x| {
-            x.first += base_s;
-            x
-        }));
-    }
-    // Each sample's texel index, now that texels are numbered globally.
-    for (ti, t) in texels.iter().enumerate() {
-        for s in &mut samples[t.first as usize..(t.first + t.count) as usize] {
-            s.texel = ti as u32;
+    // Close up the slots, in order; texels' `first` becomes global.
+    let mut at = 0;
+    let mut origins = Vec::new();
+    for (c, (n, o)) in written.into_iter().enumerate() {
+        let from = c * CHUNK * spt;
+        samples.copy_within(from..from + n, at);
+        triangles.copy_within(from..from + n, at);
+        let end = ((c + 1) * CHUNK).min(texels.len());
+        for t in &mut texels[c * CHUNK..end] {
+            t.first += at as u32;
         }
+        origins.extend(o);
+        at += n;
     }
+    samples.truncate(at);
+    triangles.truncate(at);
     Samples {
         samples,
         texels,
         origins,
+        triangles,
     }
 }
 
@@ -417,6 +466,58 @@ fn make_sample(t: &UvTri, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
 mod raster_test {
     use super::*;
 
+    /// Does the unit texel square at (x, y) overlap the triangle? (Separating-axis test.)
+    /// The reference [`row_span`] is checked against.
+    fn overlaps(t: &[Vec2; 3], x: f32, y: f32) -> bool {
+        let lo = Vec2::new(x, y);
+        let hi = lo + Vec2::ONE;
+        let corners = [lo, Vec2::new(hi.x, lo.y), hi, Vec2::new(lo.x, hi.y)];
+        for k in 0..3 {
+            let e = t[(k + 1) % 3] - t[k];
+            let axis = Vec2::new(-e.y, e.x);
+            let d = [t[0].dot(axis), t[1].dot(axis), t[2].dot(axis)];
+            let (tmin, tmax) = (d[0].min(d[1]).min(d[2]), d[0].max(d[1]).max(d[2]));
+            let (mut bmin, mut bmax) = (f32::INFINITY, f32::NEG_INFINITY);
+            for c in &corners {
+                let v = c.dot(axis);
+                bmin = bmin.min(v);
+                bmax = bmax.max(v);
+            }
+            if bmax < tmin || bmin > tmax {
+                return false;
+            }
+        }
+        true
+    }
+
+    #[test]
+    fn row_spans_cover_the_texels_a_separating_axis_test_finds() {
+        let mut r = crate::lights::unit_stream(21);
+        for k in 0..2000 {
+            // Triangles from slivers to several texels wide, some with a horizontal edge.
+            let scale = [0.3, 2.0, 9.0][k % 3];
+            let mut v = || Vec2::new(r(), r()) * scale + Vec2::splat(3.0);
+            let mut t = [v(), v(), v()];
+            if k % 7 == 0 {
+                t[1].y = t[0].y;
+            }
+            // The definition: every texel of the box that no triangle edge separates.
+            let (cols, rows) = texel_box(&t, 16);
+            let mut want = Vec::new();
+            for y in rows {
+                for x in cols.clone() {
+                    if overlaps(&t, x as f32, y as f32) {
+                        want.push((x, y));
+                    }
+                }
+            }
+            let mut got = Vec::new();
+            covered_texels(&t, 16, 0..16, |x, y| got.push((x, y)));
+            assert_eq!(got, want, "{t:?}");
+            assert!(!got.is_empty());
+        }
+    }
+
     #[test]
     fn key_round_trips() {
         assert_eq!(unkey(key(3, 17, 1000)), (3, 17, 1000));
@@ -440,7 +541,7 @@ mod raster_test {
     }
 
     #[test]
-    fn overlap_is_conservative() {
+    fn the_reference_overlap_is_conservative() {
         let t = [
             Vec2::new(0.9, 0.9),
             Vec2::new(2.9, 0.9),

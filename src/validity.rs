@@ -17,7 +17,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 /// Probes per sample: along the face normal and three at 70° from it, 120° apart.
-const PROBES: u32 = 4;
+pub const PROBES: u32 = 4;
 /// Probe length in texels.
 const REACH_TEXELS: f32 = 2.0;
 
@@ -49,46 +49,80 @@ fn probe_dirs(s: &Sample) -> [Vec3; PROBES as usize] {
     ]
 }
 
+/// Where a sample's probes look for their nearest hit: among the triangles near the sample's
+/// own ([`neighbourhoods`]), or (no neighbourhood known, or a crowded one) down the BVH with a
+/// hit cache slot per probe ([`Occluders::closest_cached`]: a neighbouring sample's probe
+/// mostly meets the same triangle, which then bounds the search).
+struct Search<'a> {
+    near: Option<&'a [u32]>,
+    reachable: &'a mut Vec<u32>,
+    cache: &'a mut Cache,
+}
+
 /// The nearest hit of each probe within `reach` (world units): its distance, and whether it is
 /// a back face (the triangle's winding faces away from the probe).
-/// `cache` holds one hit-cache slot per probe ([`Occluders::closest_cached`]): a neighbouring
-/// sample's probe mostly meets the same triangle, which then bounds the search.
 fn probe_hits(
     s: &Sample,
     all: &Occluders,
     reach: f32,
     scene_scale: f32,
-    cache: &mut Cache,
+    search: &mut Search,
 ) -> [Option<(f32, bool)>; PROBES as usize] {
     let ng = Vec3::from(s.geo_normal);
     let origin = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
+    // Every probe leaves into the half-space above the face (70° from its normal at most), so
+    // only triangles with a vertex above it and within reach can be met.
+    let among = search.near.and_then(|near| {
+        all.reachable(origin, ng, reach * REACH_MARGIN, near, search.reachable);
+        (search.reachable.len() <= AMONG_LIMIT).then_some(&search.reachable[..])
+    });
+    if among.is_some_and(|a| a.is_empty()) {
+        return [None; PROBES as usize];
+    }
     let dirs = probe_dirs(s);
     std::array::from_fn(|k| {
         let dir = dirs[k];
-        all.closest_cached(origin, dir, reach, &mut cache[k])
-            .map(|(t, i)| {
-                let [a, b, c] = all.tris[i];
-                (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
-            })
+        let hit = match among {
+            Some(tris) => all.closest_among(origin, dir, reach, tris),
+            None => all.closest_cached(origin, dir, reach, &mut search.cache[k]),
+        };
+        hit.map(|(t, i)| {
+            let [a, b, c] = all.tris[i];
+            (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
+        })
     })
 }
 
 /// Hit-cache slots, one per probe, for a run of neighbouring samples.
 type Cache = [u32; PROBES as usize];
 const EMPTY: Cache = [NO_OCCLUDER; PROBES as usize];
-/// Samples or texels per run: fixed, so the caches (and so the rare tie between two
-/// triangles at exactly one distance) do not depend on how rayon splits the work.
+/// Texels per run: fixed, so the caches (and so the rare tie between two triangles at exactly
+/// one distance) do not depend on how rayon splits the work.
 const RUN: usize = 4096;
+/// The most triangles a sample's probes test one by one; with more within reach (dense
+/// detail) they go down the BVH.
+const AMONG_LIMIT: usize = 24;
+
+/// The most triangles a neighbourhood holds; a triangle with more near it (a floor under a
+/// whole level's furniture) has its samples probe the BVH.
+const NEAR_LIMIT: usize = 128;
+/// Fewest samples a triangle must have for its neighbourhood to be gathered: one box query
+/// costs about as much as a few samples' probes, so finely tessellated geometry (more
+/// triangles than texels) probes the BVH instead.
+const MIN_SAMPLES: u32 = 8;
+/// Reach is widened this much (and by a few ULPs of the coordinates) where triangles are
+/// gathered, so rounding never loses one the probes would meet.
+const REACH_MARGIN: f32 = 1.01;
 
 /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
-pub fn inside(
+fn inside(
     s: &Sample,
     all: &Occluders,
     texel_size: f32,
     scene_scale: f32,
-    cache: &mut Cache,
+    search: &mut Search,
 ) -> bool {
-    probe_hits(s, all, REACH_TEXELS * texel_size, scene_scale, cache)
+    probe_hits(s, all, REACH_TEXELS * texel_size, scene_scale, search)
         .iter()
         .any(|h| h.is_some_and(|(_, back)| back))
 }
@@ -102,9 +136,9 @@ fn screen(
     all: &Occluders,
     texel_size: f32,
     scene_scale: f32,
-    cache: &mut Cache,
+    search: &mut Search,
 ) -> (bool, bool) {
-    let hits = probe_hits(s, all, SCREEN_TEXELS * texel_size, scene_scale, cache);
+    let hits = probe_hits(s, all, SCREEN_TEXELS * texel_size, scene_scale, search);
     let reach = REACH_TEXELS * texel_size;
     let near = hits.iter().any(Option::is_some);
     let inside = hits
@@ -113,60 +147,171 @@ fn screen(
     (near, inside)
 }
 
+/// For each rasterised triangle, every triangle of the level a probe from one of its samples
+/// can reach — unless there are more than [`NEAR_LIMIT`] (the triangle is crowded) or it has
+/// fewer than [`MIN_SAMPLES`] samples. A hit within reach lies within reach of its probe's
+/// origin, so its triangle's box meets the box of the rasterised triangle's probe origins grown
+/// by the reach.
+struct Neighbourhoods {
+    /// Triangle `f`'s neighbours are `list[start[f]..start[f + 1]]`.
+    list: Vec<u32>,
+    start: Vec<u32>,
+    crowded: Vec<bool>,
+}
+
+impl Neighbourhoods {
+    /// `None` where `all` has no box queries.
+    fn gather(
+        samples: &[Sample],
+        triangles: &[u32],
+        all: &Occluders,
+        reach: f32,
+        scene_scale: f32,
+    ) -> Option<Self> {
+        if !all.has_box_queries() || triangles.len() != samples.len() {
+            return None;
+        }
+        let faces = triangles.iter().max().map_or(0, |&m| m as usize + 1);
+        let empty = (
+            Vec3::splat(f32::INFINITY),
+            Vec3::splat(f32::NEG_INFINITY),
+            0u32,
+        );
+        let mut boxes = vec![empty; faces];
+        for (s, &f) in samples.iter().zip(triangles) {
+            let ng = Vec3::from(s.geo_normal);
+            let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
+            let b = &mut boxes[f as usize];
+            *b = (b.0.min(o), b.1.max(o), b.2 + 1);
+        }
+        let lists: Vec<Option<Vec<u32>>> = boxes
+            .par_iter()
+            .map_init(Vec::new, |out, &(lo, hi, n)| {
+                if n == 0 {
+                    return Some(Vec::new());
+                }
+                if n < MIN_SAMPLES {
+                    return None; // a query would cost more than it saves
+                }
+                let ulps = lo.abs().max(hi.abs()).max_element() * (8.0 * f32::EPSILON);
+                let grow = Vec3::splat(reach * REACH_MARGIN + ulps);
+                let (lo, hi) = (lo - grow, hi + grow);
+                let fits = lo.is_finite()
+                    && hi.is_finite()
+                    && all.triangles_in_box(lo, hi, NEAR_LIMIT, out);
+                fits.then(|| out.clone())
+            })
+            .collect();
+        let mut near = Neighbourhoods {
+            list: Vec::new(),
+            start: Vec::with_capacity(faces + 1),
+            crowded: Vec::with_capacity(faces),
+        };
+        for l in &lists {
+            near.start.push(near.list.len() as u32);
+            near.crowded.push(l.is_none());
+            near.list.extend(l.iter().flatten());
+        }
+        near.start.push(near.list.len() as u32);
+        Some(near)
+    }
+
+    fn of(&self, face: u32) -> Option<&[u32]> {
+        let f = face as usize;
+        (!self.crowded[f]).then(|| &self.list[self.start[f] as usize..self.start[f + 1] as usize])
+    }
+}
+
 /// Drop invalid samples and the texels left without one; `all` holds every triangle of the
-/// scene (a CPU layout), `texel_size` is a texel's width in world units.
+/// scene (a CPU layout; built with box queries it is faster), `texel_size` is a texel's width
+/// in world units.
 pub fn drop_invalid(
     samples: &mut Samples,
     all: &Occluders,
     texel_size: f32,
     scene_scale: f32,
 ) -> Dropped {
+    let triangles = std::mem::take(&mut samples.triangles);
     if all.is_empty() || samples.samples.is_empty() {
         return Dropped::default();
     }
-    // Screen each texel from its first sample: if no probe meets anything within
+    debug_assert!(
+        samples
+            .texels
+            .windows(2)
+            .all(|w| w[0].first + w[0].count == w[1].first),
+        "a texel's samples follow the previous texel's"
+    );
+    let near = Neighbourhoods::gather(
+        &samples.samples,
+        &triangles,
+        all,
+        SCREEN_TEXELS * texel_size,
+        scene_scale,
+    );
+    let near_of = |k: usize| near.as_ref().and_then(|n| n.of(triangles[k]));
+    // Each texel is screened from its first sample: if no probe meets anything within
     // SCREEN_TEXELS, no sample of the texel (all within a texel of it) can be within reach of
-    // a back face, and the texel's samples need no closer look. Most of a level's texels stop
-    // here, at PROBES short rays each.
-    let screened: Vec<(bool, bool)> = samples
+    // a back face, and its other samples need no closer look. Most of a level's samples stop
+    // before any probe: nothing near their triangle rises above their face within reach.
+    let bad: Vec<bool> = samples
         .texels
         .par_chunks(RUN)
         .flat_map_iter(|run| {
             let mut cache = EMPTY;
-            run.iter()
-                .map(|t| {
-                    let s = &samples.samples[t.first as usize];
-                    if t.count == 1 {
-                        // Nothing to screen for: the one sample's own probes (shorter) decide.
-                        (true, inside(s, all, texel_size, scene_scale, &mut cache))
-                    } else {
-                        screen(s, all, texel_size, scene_scale, &mut cache)
-                    }
-                })
-                .collect::<Vec<_>>()
+            let mut reachable = Vec::with_capacity(NEAR_LIMIT);
+            let mut out = Vec::with_capacity(run.len());
+            for t in run {
+                let (first, count) = (t.first as usize, t.count as usize);
+                let s0 = &samples.samples[first];
+                if count == 1 {
+                    // Nothing to screen for: the one sample's own probes (shorter) decide.
+                    out.push(inside(
+                        s0,
+                        all,
+                        texel_size,
+                        scene_scale,
+                        &mut Search {
+                            near: near_of(first),
+                            reachable: &mut reachable,
+                            cache: &mut cache,
+                        },
+                    ));
+                    continue;
+                }
+                let (near, first_inside) = screen(
+                    s0,
+                    all,
+                    texel_size,
+                    scene_scale,
+                    &mut Search {
+                        near: near_of(first),
+                        reachable: &mut reachable,
+                        cache: &mut cache,
+                    },
+                );
+                out.push(first_inside);
+                for k in first + 1..first + count {
+                    let s = &samples.samples[k];
+                    out.push(
+                        near && inside(
+                            s,
+                            all,
+                            texel_size,
+                            scene_scale,
+                            &mut Search {
+                                near: near_of(k),
+                                reachable: &mut reachable,
+                                cache: &mut cache,
+                            },
+                        ),
+                    );
+                }
+            }
+            out
         })
         .collect();
-    let bad: Vec<bool> = samples
-        .samples
-        .par_chunks(RUN)
-        .enumerate()
-        .flat_map_iter(|(r, run)| {
-            let mut cache = EMPTY;
-            run.iter()
-                .enumerate()
-                .map(|(k, s)| {
-                    let (near, first_inside) = screened[s.texel as usize];
-                    if !near {
-                        false
-                    } else if (r * RUN + k) as u32 == samples.texels[s.texel as usize].first {
-                        first_inside
-                    } else {
-                        inside(s, all, texel_size, scene_scale, &mut cache)
-                    }
-                })
-                .collect::<Vec<_>>()
-        })
-        .collect();
+    drop(triangles);
     let n_bad = bad.iter().filter(|b| **b).count();
     if n_bad == 0 {
         return Dropped::default();
@@ -237,5 +382,108 @@ mod validity_test {
             let got = (d[1] - n * d[1].dot(n)).normalize();
             assert!(got.dot(want) > 1.0 - 1e-6, "seed {seed}");
         }
+    }
+
+    /// A floor of 200 triangles under 150 small triangles at random places and tilts (some
+    /// crossing the floor), and samples on the floor grouped by cell.
+    fn cluttered_floor() -> (Vec<[Vec3; 3]>, Vec<Sample>, Vec<u32>) {
+        let mut r = crate::lights::unit_stream(7);
+        let mut tris = Vec::new();
+        for i in 0..10 {
+            for j in 0..10 {
+                let (x, z) = (i as f32 * 0.2 - 1.0, j as f32 * 0.2 - 1.0);
+                let [a, b, c, d] = [(0.0, 0.0), (0.2, 0.0), (0.2, 0.2), (0.0, 0.2)]
+                    .map(|(dx, dz)| Vec3::new(x + dx, 0.0, z + dz));
+                tris.push([a, c, b]); // wound to face +y
+                tris.push([a, d, c]);
+            }
+        }
+        for _ in 0..150 {
+            let c = Vec3::new(r() * 2.0 - 1.0, r() * 0.15 - 0.03, r() * 2.0 - 1.0);
+            let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * 0.12;
+            tris.push([v(), v(), v()]);
+        }
+        let mut samples = Vec::new();
+        let mut groups = Vec::new();
+        for k in 0..4000u32 {
+            let (x, z) = (r() * 1.9 - 0.95, r() * 1.9 - 0.95);
+            let n = Vec3::Y;
+            samples.push(Sample {
+                position: [x, 0.0, z],
+                normal: n.to_array(),
+                geo_normal: n.to_array(),
+                seed: k,
+                ..bytemuck::Zeroable::zeroed()
+            });
+            // Cells of 0.25: neighbourhoods of a few triangles each.
+            groups.push(((x + 1.0) * 4.0) as u32 * 8 + ((z + 1.0) * 4.0) as u32);
+        }
+        (tris, samples, groups)
+    }
+
+    #[test]
+    fn neighbourhood_probes_meet_what_bvh_probes_meet() {
+        let (tris, samples, groups) = cluttered_floor();
+        let all = Occluders::build_with_box_queries(
+            &tris,
+            crate::bvh::Layout::CwBvh,
+            crate::bvh::BuildQuality::Medium,
+        );
+        let (reach, scale) = (0.1, 3.0);
+        let near = Neighbourhoods::gather(&samples, &groups, &all, reach, scale).unwrap();
+        let (mut hits, mut among, mut none) = (0, 0, 0);
+        let (mut reachable, mut reachable_bvh) = (Vec::new(), Vec::new());
+        let (mut cache, mut cache_bvh) = (EMPTY, EMPTY);
+        for (s, &g) in samples.iter().zip(&groups) {
+            let list = near.of(g);
+            let mut local = Search {
+                near: list,
+                reachable: &mut reachable,
+                cache: &mut cache,
+            };
+            let got = probe_hits(s, &all, reach, scale, &mut local);
+            let mut bvh = Search {
+                near: None,
+                reachable: &mut reachable_bvh,
+                cache: &mut cache_bvh,
+            };
+            let want = probe_hits(s, &all, reach, scale, &mut bvh);
+            let bits = |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
+            assert_eq!(bits(got), bits(want), "sample at {:?}", s.position);
+            hits += want.iter().flatten().count();
+            if list.is_some() {
+                if reachable.is_empty() {
+                    none += 1;
+                } else if reachable.len() <= AMONG_LIMIT {
+                    among += 1;
+                }
+            }
+        }
+        // Every path was taken, and probes met things.
+        assert!(
+            hits > 200 && among > 500 && none > 500,
+            "{hits} {among} {none}"
+        );
+    }
+
+    #[test]
+    fn a_crowded_neighbourhood_falls_back_to_the_bvh() {
+        let (tris, samples, _) = cluttered_floor();
+        let all = Occluders::build_with_box_queries(
+            &tris,
+            crate::bvh::Layout::CwBvh,
+            crate::bvh::BuildQuality::Medium,
+        );
+        // One group for the whole floor: more than NEAR_LIMIT triangles near it.
+        let one = vec![0; samples.len()];
+        let near = Neighbourhoods::gather(&samples, &one, &all, 0.1, 3.0).unwrap();
+        assert_eq!(near.of(0), None);
+        // Without box queries there are no neighbourhoods at all.
+        let plain = Occluders::build(
+            &tris,
+            crate::bvh::Layout::CwBvh,
+            crate::bvh::BuildQuality::Medium,
+        );
+        assert!(Neighbourhoods::gather(&samples, &one, &plain, 0.1, 3.0).is_none());
     }
 }

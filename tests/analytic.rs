@@ -146,6 +146,46 @@ fn directional_light_at_eighty_degrees() {
     }
 }
 
+/// A sun exactly straight down (a sidecar direction of (0, -1, 0): shadow rays (-0, 1, -0),
+/// with zero components of both signs) over a floor with a slab hovering above it: the slab's
+/// footprint is dark, the rest lit at full intensity. (obvhs's CWBVH test once missed every
+/// node for a -0 component, and the shader's inverse of a zero component was 0.)
+#[test]
+fn sun_straight_down_casts_the_exact_footprint() {
+    let d = tmpdir("sun_down");
+    let mut s = SceneBuilder::default();
+    s.add(floor(2.0, 0.0));
+    s.add(boxm(Vec3::new(-0.5, 1.0, -0.5), Vec3::new(0.5, 1.2, 0.5)));
+    let path = d.join("sun_down.gltf");
+    s.write_gltf(&path);
+    let rig = d.join("sun.json");
+    std::fs::write(
+        &rig,
+        r#"{"lights": [{"type": "directional", "direction": [0, -1, 0], "intensity": 3}]}"#,
+    )
+    .unwrap();
+    let mut j = job(&path, &d);
+    j.lights = Some(rig);
+    for r in bake_each(&j) {
+        let (mut dark, mut lit) = (0, 0);
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let p = Vec3::from(sample_of(&r, t).position);
+            if p.y.abs() > 1e-5 {
+                continue; // the slab
+            }
+            let m = p.x.abs().max(p.z.abs());
+            if m < 0.49 {
+                assert_eq!(v[0], 0.0, "{}: lit under the slab at {p}", r.backend);
+                dark += 1;
+            } else if m > 0.51 {
+                assert!(rel(v[0], 3.0) < 1e-5, "{}: {} at {p}", r.backend, v[0]);
+                lit += 1;
+            }
+        }
+        assert!(dark > 40 && lit > 500, "{dark} dark, {lit} lit");
+    }
+}
+
 /// A box on a floor under a point light: umbra texels dark, lit texels exact. Texels whose
 /// sample is within a hair of the exact shadow boundary are not judged.
 #[test]
@@ -185,6 +225,75 @@ fn box_on_floor_umbra_is_exact_geometry() {
             }
         }
         assert!(dark > 20 && lit > 500, "{dark} dark, {lit} lit");
+        assert_eq!(wrong, 0, "{}: {wrong} texels off", r.backend);
+    }
+}
+
+/// The same box on the floor, both finely tessellated (5,600 triangles for ≈ 3,000 texels):
+/// too few rays per triangle for the CWBVH to pay, so validity and shadows run on the binary
+/// tree — with the same exact umbra.
+#[test]
+fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
+    let d = tmpdir("box_fine");
+    let mut s = SceneBuilder::default();
+    s.add(subdivide(floor(3.0, 0.0), 20));
+    let (lo, hi) = (Vec3::new(-0.5, 0.0, -0.5), Vec3::new(0.5, 1.0, 0.5));
+    s.add(subdivide(boxm(lo, hi), 20));
+    let lp = Vec3::new(0.7, 2.5, 0.3);
+    s.light(json!({"type": "point", "intensity": 20.0}), lp, None);
+    let path = d.join("box_fine.gltf");
+    s.write_gltf(&path);
+    let j = job(&path, &d);
+    let p = lumel::pipeline::prepare(&j).unwrap();
+    assert_eq!(p.scene.triangle_count(), 2 * 400 + 12 * 400);
+    assert_eq!(lumel::pipeline::cpu_layout(&p), lumel::bvh::Layout::Binary);
+    for r in bake_each(&j) {
+        let (mut dark, mut lit, mut wrong, mut under, mut deep) = (0, 0, 0, 0, 0);
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let p = Vec3::from(sample_of(&r, t).position);
+            if p.y.abs() > 1e-5 {
+                continue; // box faces
+            }
+            let inset = p.x.abs().max(p.z.abs());
+            if inset < 0.49 {
+                // Inside the box, within a texel of its walls: one of validity's probes (2 texels
+                // long, 120° apart around the normal) always meets a wall from inside, so these
+                // are dropped (deeper inside nothing is in reach, and nothing can leak).
+                if inset > 0.4 {
+                    under += 1;
+                } else if inset < 0.3 {
+                    deep += 1;
+                }
+                continue;
+            }
+            if p.x.abs() <= 0.5 && p.z.abs() <= 0.5 {
+                continue;
+            }
+            let shadow_in = segment_hits_box(p, lp, lo + 0.01, hi - 0.01);
+            let shadow_out = segment_hits_box(p, lp, lo - 0.01, hi + 0.01);
+            let e = point_over_plane(20.0, lp, p);
+            if shadow_in {
+                dark += 1;
+                if v[0] != 0.0 {
+                    wrong += 1;
+                }
+            } else if !shadow_out {
+                lit += 1;
+                if rel(v[0], e) > 1e-4 {
+                    wrong += 1;
+                }
+            }
+        }
+        assert!(dark > 20 && lit > 500, "{dark} dark, {lit} lit");
+        assert_eq!(
+            under, 0,
+            "{}: floor samples inside the box's walls kept",
+            r.backend
+        );
+        assert!(
+            deep > 10,
+            "the floor under the box is baked ({deep} texels deep inside)"
+        );
         assert_eq!(wrong, 0, "{}: {wrong} texels off", r.backend);
     }
 }

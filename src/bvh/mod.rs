@@ -10,7 +10,10 @@ pub mod offset;
 pub mod triangle;
 
 use glam::{Vec3, Vec3A};
-use obvhs::{BvhBuildParams, bvh2::Bvh2, cwbvh::CwBvh, ray::Ray, triangle::Triangle};
+use obvhs::{
+    BvhBuildParams, aabb::Aabb, bvh2::Bvh2, bvh2::reinsertion::ReinsertionOptimizer, cwbvh::CwBvh,
+    ploc::PlocBuilder, ray::Ray, triangle::Triangle,
+};
 use std::time::Duration;
 
 pub use offset::offset_ray_origin;
@@ -21,8 +24,29 @@ pub use triangle::WatertightRay;
 pub enum Layout {
     /// Compressed wide BVH8, for CPU traversal.
     CwBvh,
-    /// Binary BVH, uploaded to the GPU.
+    /// Binary BVH straight from PLOC and reinsertion (one triangle per leaf), for CPU
+    /// traversal where a bake traces too few rays per triangle to repay the CWBVH's
+    /// conversion ([`cpu_layout`]).
+    Binary,
+    /// Binary BVH with small leaves, uploaded to the GPU.
     Bvh2,
+}
+
+/// Rays per triangle from which the CWBVH pays for itself on the CPU. Measured on this
+/// project's 2-core machines: collapsing PLOC's binary tree into the CWBVH takes ≈ 0.34 µs of
+/// wall time per triangle (0.21 s at 622k; single-threaded in obvhs) and saves ≈ 21 ns of wall
+/// time per ray on two threads (zdm2: 3.8 M shadow rays 0.08 s slower on the binary tree).
+/// Fixed, not scaled by the thread count: the layout decides ties between triangles at one
+/// distance, and output must not depend on the machine.
+pub const CWBVH_RAYS_PER_TRIANGLE: f64 = 16.0;
+
+/// The CPU layout for a bake that traces about `rays` rays through `triangles` triangles.
+pub fn cpu_layout(rays: f64, triangles: usize) -> Layout {
+    if rays >= CWBVH_RAYS_PER_TRIANGLE * triangles as f64 {
+        Layout::CwBvh
+    } else {
+        Layout::Binary
+    }
 }
 
 /// obvhs build presets, from fastest to build to fastest to trace.
@@ -62,10 +86,22 @@ enum Tree {
 /// In occlusion space that clamp is ~1.5e-9 of the scene, far below the origin offset.
 pub struct Occluders {
     tree: Tree,
+    layout: Layout,
+    /// Box queries ([`Occluders::triangles_in_box`]), where built.
+    boxes: Option<BoxIndex>,
     /// Triangles in the BVH's primitive order, in occlusion space.
     pub tris: Vec<[Vec3A; 3]>,
     /// World → occlusion space factor (a power of two).
     pub space: f32,
+}
+
+/// Box queries (validity's neighbourhoods) run on a binary BVH: the tree itself for
+/// [`Layout::Binary`], the one a CWBVH was collapsed from (kept) for [`Layout::CwBvh`].
+struct BoxIndex {
+    kept: Option<Bvh2>,
+    /// For each of the binary BVH's primitive slots, the triangle's index in
+    /// [`Occluders::tris`].
+    slot_to_tri: Vec<u32>,
 }
 
 /// The power of two that brings `extent` near 2^16 while keeping `magnitude` (the largest
@@ -86,9 +122,43 @@ pub fn occlusion_space(extent: f32, magnitude: f32) -> f32 {
 
 impl Occluders {
     pub fn build(tris: &[[Vec3; 3]], layout: Layout, quality: BuildQuality) -> Self {
+        Self::build_with(tris, layout, quality, false)
+    }
+
+    /// A CPU layout (CWBVH or binary) that also answers box queries
+    /// ([`triangles_in_box`](Self::triangles_in_box)): a CWBVH keeps the binary BVH it is
+    /// collapsed from (about 64 bytes per triangle more) until
+    /// [`drop_box_queries`](Self::drop_box_queries).
+    pub fn build_with_box_queries(
+        tris: &[[Vec3; 3]],
+        layout: Layout,
+        quality: BuildQuality,
+    ) -> Self {
+        Self::build_with(tris, layout, quality, layout != Layout::Bvh2)
+    }
+
+    /// Was it built with box queries (and are they still there)?
+    pub fn has_box_queries(&self) -> bool {
+        self.boxes.is_some()
+    }
+
+    /// Free what box queries need (the queries then report "too many" and callers fall back
+    /// to ray traversal).
+    pub fn drop_box_queries(&mut self) {
+        self.boxes = None;
+    }
+
+    fn build_with(
+        tris: &[[Vec3; 3]],
+        layout: Layout,
+        quality: BuildQuality,
+        box_queries: bool,
+    ) -> Self {
         if tris.is_empty() {
             return Occluders {
                 tree: Tree::Empty,
+                layout,
+                boxes: None,
                 tris: Vec::new(),
                 space: 1.0,
             };
@@ -115,7 +185,25 @@ impl Occluders {
             params.max_prims_per_leaf = params.max_prims_per_leaf.min(4);
         }
         let mut t = Duration::ZERO;
+        let mut kept = None;
         let (tree, order) = match layout {
+            Layout::CwBvh if box_queries => {
+                let bvh2 = ploc_bvh2(&input, params);
+                let b = obvhs::cwbvh::bvh2_to_cwbvh::bvh2_to_cwbvh(
+                    &bvh2,
+                    params.max_prims_per_leaf.clamp(1, 3),
+                    true,
+                    false,
+                );
+                kept = Some(bvh2);
+                let order = b.primitive_indices.clone();
+                (Tree::Cw(b), order)
+            }
+            Layout::Binary => {
+                let b = ploc_bvh2(&input, params);
+                let order = b.primitive_indices.clone();
+                (Tree::Binary(b), order)
+            }
             Layout::CwBvh => {
                 let b = obvhs::cwbvh::builder::build_cwbvh_from_tris(&input, params, &mut t);
                 let order = b.primitive_indices.clone();
@@ -134,7 +222,38 @@ impl Occluders {
                 [t.v0, t.v1, t.v2]
             })
             .collect();
-        Occluders { tree, tris, space }
+        let boxes = match (&tree, kept) {
+            _ if !box_queries => None,
+            (Tree::Cw(_), Some(bvh)) => {
+                // Spatial splits may list a triangle more than once; any of its copies will do.
+                let mut tri_of = vec![u32::MAX; input.len()];
+                for (k, &i) in order.iter().enumerate().rev() {
+                    tri_of[i as usize] = k as u32;
+                }
+                let slot_to_tri = bvh
+                    .primitive_indices
+                    .iter()
+                    .map(|&i| tri_of[i as usize])
+                    .collect();
+                Some(BoxIndex {
+                    kept: Some(bvh),
+                    slot_to_tri,
+                })
+            }
+            // The triangles are stored in the tree's own slot order.
+            (Tree::Binary(_), _) => Some(BoxIndex {
+                kept: None,
+                slot_to_tri: (0..order.len() as u32).collect(),
+            }),
+            _ => None,
+        };
+        Occluders {
+            tree,
+            layout,
+            boxes,
+            tris,
+            space,
+        }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -144,9 +263,13 @@ impl Occluders {
     /// The BVH2's nodes (GPU upload); `None` for another layout.
     pub fn bvh2(&self) -> Option<&Bvh2> {
         match &self.tree {
-            Tree::Binary(b) => Some(b),
+            Tree::Binary(b) if self.layout == Layout::Bvh2 => Some(b),
             _ => None,
         }
+    }
+
+    pub fn layout(&self) -> Layout {
+        self.layout
     }
 
     /// Is anything in the open segment (0, tmax) along `dir` from `origin`? World units; the
@@ -174,7 +297,7 @@ impl Occluders {
         {
             return true;
         }
-        let ray = Ray::new(origin.into(), dir.into(), 0.0, tmax);
+        let ray = Ray::new(origin.into(), traversal_dir(dir), 0.0, tmax);
         let mut blocker = *cache;
         let test = |_: &Ray, i: usize| {
             let t = &tris[i];
@@ -196,6 +319,148 @@ impl Occluders {
 
 /// An empty shadow cache.
 pub const NO_OCCLUDER: u32 = u32::MAX;
+
+/// The direction obvhs traverses with: negative zeros made positive. obvhs's CWBVH node test
+/// picks each axis's near and far planes from `direction < 0` but inverts -0.0 to a negative
+/// number (`safe_inverse`), so a ray with a -0.0 component (a probe along an axis-aligned
+/// wall's normal, a sun straight down) swaps that axis's planes and misses every node. The
+/// triangle test keeps the direction as given (bit-identical to the WGSL).
+#[inline]
+fn traversal_dir(dir: Vec3) -> Vec3A {
+    Vec3A::from(dir) + Vec3A::ZERO
+}
+
+/// The binary BVH obvhs's `build_cwbvh_from_tris` collapses into a CWBVH, built step for step
+/// as it builds it (PLOC over the triangles, or over their pre-split boxes; then reinsertion):
+/// the helper drops it, and both the box queries and [`Layout::Binary`] want it.
+fn ploc_bvh2(input: &[Triangle], config: BvhBuildParams) -> Bvh2 {
+    let mut bvh2 = if config.pre_split {
+        let mut largest_half_area = 0.0f32;
+        let mut avg_area = 0.0;
+        let mut aabbs: Vec<Aabb> = input
+            .iter()
+            .map(|tri| {
+                let aabb = obvhs::Boundable::aabb(tri);
+                let half_area = aabb.half_area();
+                largest_half_area = half_area.max(largest_half_area);
+                avg_area += half_area;
+                aabb
+            })
+            .collect();
+        let mut indices: Vec<u32> = (0..input.len() as u32).collect();
+        avg_area /= input.len() as f32;
+        obvhs::splits::split_aabbs_preset(
+            &mut aabbs,
+            &mut indices,
+            input,
+            avg_area,
+            largest_half_area,
+        );
+        PlocBuilder::with_capacity(aabbs.len()).build(
+            config.ploc_search_distance,
+            &aabbs,
+            indices,
+            config.sort_precision,
+            config.search_depth_threshold,
+        )
+    } else {
+        PlocBuilder::with_capacity(input.len()).build(
+            config.ploc_search_distance,
+            input,
+            (0..input.len() as u32).collect(),
+            config.sort_precision,
+            config.search_depth_threshold,
+        )
+    };
+    bvh2.uses_spatial_splits = config.pre_split;
+    ReinsertionOptimizer::default().run(&mut bvh2, config.reinsertion_batch_ratio, None);
+    bvh2
+}
+
+impl Occluders {
+    /// Every triangle whose bounding box meets the box [lo, hi] (world units), as indices into
+    /// [`tris`](Self::tris), into `out` (cleared first, sorted, no repeats). `false` — with `out`
+    /// unspecified — when more than `limit` qualify or the BVH was built without box queries
+    /// ([`build_with_box_queries`](Self::build_with_box_queries)).
+    pub fn triangles_in_box(&self, lo: Vec3, hi: Vec3, limit: usize, out: &mut Vec<u32>) -> bool {
+        out.clear();
+        let Some(index) = &self.boxes else {
+            return false;
+        };
+        let bvh = match (&index.kept, &self.tree) {
+            (Some(b), _) | (None, Tree::Binary(b)) => b,
+            _ => return false,
+        };
+        let query = Aabb::new((lo * self.space).into(), (hi * self.space).into());
+        let mut fits = true;
+        bvh.aabb_traverse(query, |bvh, node| {
+            let node = &bvh.nodes[node as usize];
+            let slots = node.first_index as usize..(node.first_index + node.prim_count) as usize;
+            for slot in slots {
+                let tri = index.slot_to_tri[slot];
+                let t = &self.tris[tri as usize];
+                let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+                if tlo.cmple(query.max).all() && thi.cmpge(query.min).all() {
+                    out.push(tri);
+                }
+            }
+            fits = out.len() <= limit;
+            fits
+        });
+        if fits {
+            out.sort_unstable();
+            out.dedup();
+        }
+        fits && out.len() <= limit
+    }
+
+    /// The triangles of `among` that a ray from `origin` into the open half-space above the
+    /// plane with normal `up` can meet within `reach` (world units), into `out` (cleared
+    /// first): those with a vertex above the plane and a bounding box within `reach`.
+    pub fn reachable(&self, origin: Vec3, up: Vec3, reach: f32, among: &[u32], out: &mut Vec<u32>) {
+        out.clear();
+        let o = Vec3A::from(origin * self.space);
+        let up = Vec3A::from(up);
+        let r = reach * self.space;
+        for &i in among {
+            let [a, b, c] = self.tris[i as usize];
+            let (a, b, c) = (a - o, b - o, c - o);
+            if a.dot(up).max(b.dot(up)).max(c.dot(up)) <= 0.0 {
+                continue;
+            }
+            // Distance from the origin (now 0) to the box [lo, hi].
+            let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
+            let gap = lo.max(-hi).max(Vec3A::ZERO);
+            if gap.length_squared() <= r * r {
+                out.push(i);
+            }
+        }
+    }
+
+    /// The nearest of the triangles `among` hit in (0, tmax), and its distance (world units):
+    /// [`closest`](Self::closest) where the caller knows which triangles can be within reach
+    /// ([`triangles_in_box`](Self::triangles_in_box)). Between triangles at exactly one
+    /// distance it names the first in `among`.
+    pub fn closest_among(
+        &self,
+        origin: Vec3,
+        dir: Vec3,
+        tmax: f32,
+        among: &[u32],
+    ) -> Option<(f32, usize)> {
+        let (o, tm) = (origin * self.space, tmax * self.space);
+        let wr = WatertightRay::new(o.into(), dir.into(), tm);
+        let mut best: Option<(f32, usize)> = None;
+        for &i in among {
+            let t = &self.tris[i as usize];
+            let d = wr.intersect(t[0], t[1], t[2]);
+            if d < best.map_or(tm, |b| b.0) {
+                best = Some((d, i as usize));
+            }
+        }
+        best.map(|(t, i)| (t / self.space, i))
+    }
+}
 
 impl Occluders {
     /// The nearest triangle hit in (0, tmax) and its distance, world units (CPU layouts).
@@ -243,7 +508,7 @@ impl Occluders {
         dir: Vec3,
         bound: f32,
     ) -> Option<(f32, usize)> {
-        let ray = Ray::new(o.into(), dir.into(), 0.0, bound);
+        let ray = Ray::new(o.into(), traversal_dir(dir), 0.0, bound);
         let tris = &self.tris;
         let test = |_: &Ray, i: usize| {
             let t = &tris[i];
@@ -366,5 +631,147 @@ mod bvh_test {
     fn empty_scene_never_occludes() {
         let occ = Occluders::build(&[], Layout::CwBvh, BuildQuality::Medium);
         assert!(!occ.occluded(Vec3::ZERO, Vec3::Y, 1.0));
+    }
+
+    #[test]
+    fn box_queries_find_every_triangle_whose_box_meets() {
+        let mut r = crate::lights::unit_stream(3);
+        let tris: Vec<[Vec3; 3]> = (0..2000)
+            .map(|_| {
+                let c = Vec3::new(r(), r(), r()) * 10.0;
+                let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * 0.4;
+                [v(), v(), v()]
+            })
+            .collect();
+        let occ = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
+        assert!(occ.has_box_queries());
+        let mut out = Vec::new();
+        for _ in 0..300 {
+            let lo = Vec3::new(r(), r(), r()) * 10.0;
+            let hi = lo + Vec3::new(r(), r(), r()) * 1.5;
+            // Brute force over the BVH-ordered triangles (world units).
+            let mut want: Vec<u32> = (0..occ.tris.len() as u32)
+                .filter(|&i| {
+                    let t = occ.tris[i as usize].map(|v| Vec3::from(v) / occ.space);
+                    let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+                    tlo.cmple(hi).all() && thi.cmpge(lo).all()
+                })
+                .collect();
+            want.sort_unstable();
+            assert!(occ.triangles_in_box(lo, hi, usize::MAX, &mut out));
+            assert_eq!(out, want);
+            if want.len() > 1 {
+                assert!(!occ.triangles_in_box(lo, hi, want.len() - 1, &mut out));
+            }
+        }
+        let mut occ = occ;
+        occ.drop_box_queries();
+        assert!(!occ.triangles_in_box(Vec3::ZERO, Vec3::splat(10.0), usize::MAX, &mut out));
+    }
+
+    #[test]
+    fn the_search_among_every_triangle_is_the_closest_hit() {
+        let mut tris = Vec::new();
+        let mut r = crate::lights::unit_stream(8);
+        for k in 0..200 {
+            let (x, z, y) = (r() * 2.0 - 1.0, r() * 2.0 - 1.0, 0.2 + 2.0 * r());
+            tris.extend(quad_at(Vec3::new(x, y, z), 0.3, 0.1 * (k % 3) as f32));
+        }
+        let occ = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
+        let every: Vec<u32> = (0..occ.tris.len() as u32).collect();
+        let mut reach = Vec::new();
+        let mut hits = 0;
+        for _ in 0..5000 {
+            let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
+            let dir = Vec3::new(r() - 0.5, 2.0, r() - 0.5).normalize();
+            let plain = occ.closest(o, dir, 1.5);
+            let among = occ.closest_among(o, dir, 1.5, &every);
+            assert_eq!(plain.map(|p| p.0.to_bits()), among.map(|a| a.0.to_bits()));
+            // The reachable filter keeps whatever the ray meets.
+            occ.reachable(o, Vec3::Y, 1.5, &every, &mut reach);
+            if let Some((_, i)) = among {
+                assert!(reach.contains(&(i as u32)));
+                hits += 1;
+            }
+        }
+        assert!(hits > 1000, "{hits}");
+    }
+
+    #[test]
+    fn the_binary_tree_answers_like_the_cwbvh() {
+        let mut r = crate::lights::unit_stream(13);
+        let tris: Vec<[Vec3; 3]> = (0..3000)
+            .map(|_| {
+                let c = Vec3::new(r(), r(), r()) * 4.0;
+                let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * 0.5;
+                [v(), v(), v()]
+            })
+            .collect();
+        let cw = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
+        let bin = Occluders::build_with_box_queries(&tris, Layout::Binary, BuildQuality::Medium);
+        assert_eq!((cw.layout(), bin.layout()), (Layout::CwBvh, Layout::Binary));
+        assert!(bin.bvh2().is_none(), "only the GPU layout is uploaded");
+        let (mut hits, mut a, mut b) = (0, Vec::new(), Vec::new());
+        for _ in 0..5000 {
+            let o = Vec3::new(r(), r(), r()) * 4.0;
+            let dir = (Vec3::new(r(), r(), r()) - 0.5).normalize();
+            let t = r() * 3.0;
+            assert_eq!(cw.occluded(o, dir, t), bin.occluded(o, dir, t));
+            let (x, y) = (cw.closest(o, dir, t), bin.closest(o, dir, t));
+            assert_eq!(x.map(|h| h.0.to_bits()), y.map(|h| h.0.to_bits()));
+            hits += x.is_some() as u32;
+            let hi = o + Vec3::new(r(), r(), r()) * 0.5;
+            assert!(cw.triangles_in_box(o, hi, usize::MAX, &mut a));
+            assert!(bin.triangles_in_box(o, hi, usize::MAX, &mut b));
+            let geometry = |occ: &Occluders, ids: &[u32]| {
+                let mut g: Vec<[u32; 9]> = ids
+                    .iter()
+                    .map(|&i| {
+                        let t = occ.tris[i as usize];
+                        std::array::from_fn(|k| t[k / 3][k % 3].to_bits())
+                    })
+                    .collect();
+                g.sort_unstable();
+                g
+            };
+            assert_eq!(geometry(&cw, &a), geometry(&bin, &b));
+        }
+        assert!(hits > 1000, "{hits}");
+    }
+
+    #[test]
+    fn the_cwbvh_is_built_where_rays_repay_it() {
+        assert_eq!(cpu_layout(16.0 * 1000.0, 1000), Layout::CwBvh);
+        assert_eq!(cpu_layout(16.0 * 1000.0 - 1.0, 1000), Layout::Binary);
+        assert_eq!(cpu_layout(0.0, 0), Layout::CwBvh);
+    }
+
+    #[test]
+    fn negative_zero_directions_find_what_positive_zeros_find() {
+        // A floor of many small quads (a real tree of nodes) and rays straight up from under
+        // it, with every sign of zero in their other components.
+        let mut tris = Vec::new();
+        for i in 0..40 {
+            for j in 0..40 {
+                let c = Vec3::new(i as f32 * 0.1 - 2.0, 1.0, j as f32 * 0.1 - 2.0);
+                tris.extend(quad_at(c, 0.05, 0.0));
+            }
+        }
+        let mut r = crate::lights::unit_stream(17);
+        for layout in [Layout::CwBvh, Layout::Binary] {
+            let occ = Occluders::build(&tris, layout, BuildQuality::Medium);
+            for k in 0..2000 {
+                let o = Vec3::new(r() * 3.6 - 1.8, 0.0, r() * 3.6 - 1.8);
+                let zx = if k % 2 == 0 { -0.0 } else { 0.0 };
+                let zz = if k % 4 < 2 { -0.0 } else { 0.0 };
+                let dir = Vec3::new(zx, 1.0, zz);
+                assert!(occ.occluded(o, dir, 2.0), "{layout:?} {o} {dir:?}");
+                let hit = occ.closest(o, dir, 2.0).map(|h| h.0);
+                assert!(
+                    hit.is_some_and(|t| (t - 1.0).abs() < 1e-5),
+                    "{layout:?} {o}"
+                );
+            }
+        }
     }
 }

@@ -89,6 +89,53 @@ pub fn boxm(lo: Vec3, hi: Vec3) -> Mesh {
     }
 }
 
+/// `m` with every triangle cut into n² (positions and normals interpolated, vertices not
+/// shared): the same surface, finely tessellated.
+pub fn subdivide(m: Mesh, n: u32) -> Mesh {
+    let idx = m
+        .indices
+        .clone()
+        .unwrap_or_else(|| (0..m.positions.len() as u32).collect());
+    let (mut positions, mut normals, mut indices) = (Vec::new(), Vec::new(), Vec::new());
+    let f = n as f32;
+    for t in idx.chunks(3) {
+        let at = |a: f32, b: f32| {
+            let w = [1.0 - a - b, a, b];
+            let mix = |v: &[Vec3]| (0..3).map(|k| v[t[k] as usize] * w[k]).sum::<Vec3>();
+            (
+                mix(&m.positions),
+                m.normals.as_ref().map(|ns| mix(ns).normalize()),
+            )
+        };
+        let mut push = |a: f32, b: f32| {
+            let (p, nrm) = at(a / f, b / f);
+            positions.push(p);
+            normals.extend(nrm);
+            indices.push(positions.len() as u32 - 1);
+        };
+        for i in 0..n {
+            for j in 0..n - i {
+                let (i, j) = (i as f32, j as f32);
+                push(i, j);
+                push(i + 1.0, j);
+                push(i, j + 1.0);
+                if j + i + 1.0 < f {
+                    push(i + 1.0, j);
+                    push(i + 1.0, j + 1.0);
+                    push(i, j + 1.0);
+                }
+            }
+        }
+    }
+    Mesh {
+        normals: m.normals.as_ref().map(|_| normals),
+        positions,
+        indices: Some(indices),
+        mode: 4,
+        material: m.material,
+    }
+}
+
 impl SceneBuilder {
     pub fn mesh(&mut self, m: Mesh) -> usize {
         self.meshes.push(m);
