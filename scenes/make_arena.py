@@ -4,6 +4,8 @@ corridor, pillars, a raised platform — lit by coloured point and spot lights w
 attenuation extras and an ambient term. Run from the repository root; the output is committed."""
 import json, math, struct
 
+from boxes import box_faces
+
 boxes = []  # (min, max, material)
 def box(lo, hi, mat=0):
     boxes.append((lo, hi, mat))
@@ -37,14 +39,7 @@ pos, nrm, idx = [], [], []
 prims = []
 for lo, hi, mat in boxes:
     start_i = len(idx)
-    c = lambda x, y, z: (hi[0] if x else lo[0], hi[1] if y else lo[1], hi[2] if z else lo[2])
-    faces = [((1, 0, 0), [c(1,0,0), c(1,1,0), c(1,1,1), c(1,0,1)]),
-             ((-1, 0, 0), [c(0,0,0), c(0,0,1), c(0,1,1), c(0,1,0)]),
-             ((0, 1, 0), [c(0,1,0), c(0,1,1), c(1,1,1), c(1,1,0)]),
-             ((0, -1, 0), [c(0,0,0), c(1,0,0), c(1,0,1), c(0,0,1)]),
-             ((0, 0, 1), [c(0,0,1), c(1,0,1), c(1,1,1), c(0,1,1)]),
-             ((0, 0, -1), [c(0,0,0), c(0,1,0), c(1,1,0), c(1,0,0)])]
-    for n, q in faces:
+    for n, q in box_faces(lo, hi):
         b = len(pos)
         pos += q
         nrm += [n] * 4

@@ -5,6 +5,8 @@ lights every renderer models the same way, so `tools/bench_blender.py` can bake 
 too. Run from the repository root; the output is committed."""
 import json, struct
 
+from boxes import box_faces
+
 boxes = []
 def box(lo, hi):
     boxes.append((lo, hi))
@@ -23,14 +25,7 @@ box((2.3, 1.0, -2.2), (2.8, 1.5, -1.7))             # crate on the crate
 
 pos, nrm, idx = [], [], []
 for lo, hi in boxes:
-    c = lambda x, y, z: (hi[0] if x else lo[0], hi[1] if y else lo[1], hi[2] if z else lo[2])
-    faces = [((1, 0, 0), [c(1,0,0), c(1,1,0), c(1,1,1), c(1,0,1)]),
-             ((-1, 0, 0), [c(0,0,0), c(0,0,1), c(0,1,1), c(0,1,0)]),
-             ((0, 1, 0), [c(0,1,0), c(0,1,1), c(1,1,1), c(1,1,0)]),
-             ((0, -1, 0), [c(0,0,0), c(1,0,0), c(1,0,1), c(0,0,1)]),
-             ((0, 0, 1), [c(0,0,1), c(1,0,1), c(1,1,1), c(0,1,1)]),
-             ((0, 0, -1), [c(0,0,0), c(0,1,0), c(1,1,0), c(1,0,0)])]
-    for n, q in faces:
+    for n, q in box_faces(lo, hi):
         b = len(pos)
         pos += q
         nrm += [n] * 4

@@ -49,48 +49,85 @@ fn probe_dirs(s: &Sample) -> [Vec3; PROBES as usize] {
     ]
 }
 
-/// Where a sample's probes look for their nearest hit: among the triangles near the sample's
-/// own ([`neighbourhoods`]), or (no neighbourhood known, or a crowded one) down the BVH with a
-/// hit cache slot per probe ([`Occluders::closest_cached`]: a neighbouring sample's probe
-/// mostly meets the same triangle, which then bounds the search).
-struct Search<'a> {
-    near: Option<&'a [u32]>,
-    reachable: &'a mut Vec<u32>,
-    cache: &'a mut Cache,
+/// A run of neighbouring samples' probing: where each sample's probes look for their nearest
+/// hit — among the triangles near its own ([`Neighbourhoods`]), or (no neighbourhood known, or a
+/// crowded one) down the BVH with a hit cache slot per probe ([`Occluders::closest_cached`]: a
+/// neighbouring sample's probe mostly meets the same triangle, which then bounds the search).
+struct Prober<'a> {
+    all: &'a Occluders,
+    texel_size: f32,
+    scene_scale: f32,
+    /// Scratch: the neighbours a sample's probes can reach.
+    reachable: Vec<u32>,
+    cache: Cache,
 }
 
-/// The nearest hit of each probe within `reach` (world units): its distance, and whether it is
-/// a back face (the triangle's winding faces away from the probe).
-fn probe_hits(
-    s: &Sample,
-    all: &Occluders,
-    reach: f32,
-    scene_scale: f32,
-    search: &mut Search,
-) -> [Option<(f32, bool)>; PROBES as usize] {
-    let ng = Vec3::from(s.geo_normal);
-    let origin = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-    // Every probe leaves into the half-space above the face (70° from its normal at most), so
-    // only triangles with a vertex above it and within reach can be met.
-    let among = search.near.and_then(|near| {
-        all.reachable(origin, ng, reach * REACH_MARGIN, near, search.reachable);
-        (search.reachable.len() <= AMONG_LIMIT).then_some(&search.reachable[..])
-    });
-    if among.is_some_and(|a| a.is_empty()) {
-        return [None; PROBES as usize];
+impl<'a> Prober<'a> {
+    fn new(all: &'a Occluders, texel_size: f32, scene_scale: f32) -> Self {
+        Prober {
+            all,
+            texel_size,
+            scene_scale,
+            reachable: Vec::with_capacity(NEAR_LIMIT),
+            cache: EMPTY,
+        }
     }
-    let dirs = probe_dirs(s);
-    std::array::from_fn(|k| {
-        let dir = dirs[k];
-        let hit = match among {
-            Some(tris) => all.closest_among(origin, dir, reach, tris),
-            None => all.closest_cached(origin, dir, reach, &mut search.cache[k]),
-        };
-        hit.map(|(t, i)| {
-            let [a, b, c] = all.tris[i];
-            (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
+
+    /// The nearest hit of each probe within `reach` (world units): its distance, and whether
+    /// it is a back face (the triangle's winding faces away from the probe). `near` is the
+    /// sample's neighbourhood, if it has one.
+    fn hits(
+        &mut self,
+        s: &Sample,
+        near: Option<&[u32]>,
+        reach: f32,
+    ) -> [Option<(f32, bool)>; PROBES as usize] {
+        let all = self.all;
+        let ng = Vec3::from(s.geo_normal);
+        let origin = offset_ray_origin(Vec3::from(s.position), ng, self.scene_scale);
+        // Every probe leaves into the half-space above the face (70° from its normal at most),
+        // so only triangles with a vertex above it and within reach can be met.
+        let among = near.and_then(|near| {
+            all.reachable(origin, ng, reach * REACH_MARGIN, near, &mut self.reachable);
+            (self.reachable.len() <= AMONG_LIMIT).then_some(&self.reachable[..])
+        });
+        if among.is_some_and(|a| a.is_empty()) {
+            return [None; PROBES as usize];
+        }
+        let dirs = probe_dirs(s);
+        std::array::from_fn(|k| {
+            let dir = dirs[k];
+            let hit = match among {
+                Some(tris) => all.closest_among(origin, dir, reach, tris),
+                None => all.closest_cached(origin, dir, reach, &mut self.cache[k]),
+            };
+            hit.map(|(t, i)| {
+                let [a, b, c] = all.tris[i];
+                (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
+            })
         })
-    })
+    }
+
+    /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
+    fn inside(&mut self, s: &Sample, near: Option<&[u32]>) -> bool {
+        self.hits(s, near, REACH_TEXELS * self.texel_size)
+            .iter()
+            .any(|h| h.is_some_and(|(_, back)| back))
+    }
+
+    /// A texel's screening from its first sample: (does any probe meet a surface within
+    /// SCREEN_TEXELS, is the first sample inside). The nearest hit within SCREEN_TEXELS, when it
+    /// is closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes
+    /// answers both, so a texel with one sample costs PROBES rays, not twice that.
+    fn screen(&mut self, s: &Sample, near: Option<&[u32]>) -> (bool, bool) {
+        let hits = self.hits(s, near, SCREEN_TEXELS * self.texel_size);
+        let reach = REACH_TEXELS * self.texel_size;
+        let near = hits.iter().any(Option::is_some);
+        let inside = hits
+            .iter()
+            .any(|h| h.is_some_and(|(t, back)| back && t < reach));
+        (near, inside)
+    }
 }
 
 /// Hit-cache slots, one per probe, for a run of neighbouring samples.
@@ -113,39 +150,6 @@ const MIN_SAMPLES: u32 = 8;
 /// Reach is widened this much (and by a few ULPs of the coordinates) where triangles are
 /// gathered, so rounding never loses one the probes would meet.
 const REACH_MARGIN: f32 = 1.01;
-
-/// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
-fn inside(
-    s: &Sample,
-    all: &Occluders,
-    texel_size: f32,
-    scene_scale: f32,
-    search: &mut Search,
-) -> bool {
-    probe_hits(s, all, REACH_TEXELS * texel_size, scene_scale, search)
-        .iter()
-        .any(|h| h.is_some_and(|(_, back)| back))
-}
-
-/// A texel's screening from its first sample: (does any probe meet a surface within
-/// SCREEN_TEXELS, is the first sample inside). The nearest hit within SCREEN_TEXELS, when it is
-/// closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes answers
-/// both, so a texel with one sample costs PROBES rays, not twice that.
-fn screen(
-    s: &Sample,
-    all: &Occluders,
-    texel_size: f32,
-    scene_scale: f32,
-    search: &mut Search,
-) -> (bool, bool) {
-    let hits = probe_hits(s, all, SCREEN_TEXELS * texel_size, scene_scale, search);
-    let reach = REACH_TEXELS * texel_size;
-    let near = hits.iter().any(Option::is_some);
-    let inside = hits
-        .iter()
-        .any(|h| h.is_some_and(|(t, back)| back && t < reach));
-    (near, inside)
-}
 
 /// For each rasterised triangle, every triangle of the level a probe from one of its samples
 /// can reach — unless there are more than [`NEAR_LIMIT`] (the triangle is crowded) or it has
@@ -258,54 +262,20 @@ pub fn drop_invalid(
         .texels
         .par_chunks(RUN)
         .flat_map_iter(|run| {
-            let mut cache = EMPTY;
-            let mut reachable = Vec::with_capacity(NEAR_LIMIT);
+            let mut prober = Prober::new(all, texel_size, scene_scale);
             let mut out = Vec::with_capacity(run.len());
             for t in run {
                 let (first, count) = (t.first as usize, t.count as usize);
                 let s0 = &samples.samples[first];
                 if count == 1 {
                     // Nothing to screen for: the one sample's own probes (shorter) decide.
-                    out.push(inside(
-                        s0,
-                        all,
-                        texel_size,
-                        scene_scale,
-                        &mut Search {
-                            near: near_of(first),
-                            reachable: &mut reachable,
-                            cache: &mut cache,
-                        },
-                    ));
+                    out.push(prober.inside(s0, near_of(first)));
                     continue;
                 }
-                let (near, first_inside) = screen(
-                    s0,
-                    all,
-                    texel_size,
-                    scene_scale,
-                    &mut Search {
-                        near: near_of(first),
-                        reachable: &mut reachable,
-                        cache: &mut cache,
-                    },
-                );
+                let (near, first_inside) = prober.screen(s0, near_of(first));
                 out.push(first_inside);
                 for k in first + 1..first + count {
-                    let s = &samples.samples[k];
-                    out.push(
-                        near && inside(
-                            s,
-                            all,
-                            texel_size,
-                            scene_scale,
-                            &mut Search {
-                                near: near_of(k),
-                                reachable: &mut reachable,
-                                cache: &mut cache,
-                            },
-                        ),
-                    );
+                    out.push(near && prober.inside(&samples.samples[k], near_of(k)));
                 }
             }
             out
@@ -432,29 +402,18 @@ mod validity_test {
         let (reach, scale) = (0.1, 3.0);
         let near = Neighbourhoods::gather(&samples, &groups, &all, reach, scale).unwrap();
         let (mut hits, mut among, mut none) = (0, 0, 0);
-        let (mut reachable, mut reachable_bvh) = (Vec::new(), Vec::new());
-        let (mut cache, mut cache_bvh) = (EMPTY, EMPTY);
+        let (mut local, mut bvh) = (Prober::new(&all, 1.0, scale), Prober::new(&all, 1.0, scale));
         for (s, &g) in samples.iter().zip(&groups) {
             let list = near.of(g);
-            let mut local = Search {
-                near: list,
-                reachable: &mut reachable,
-                cache: &mut cache,
-            };
-            let got = probe_hits(s, &all, reach, scale, &mut local);
-            let mut bvh = Search {
-                near: None,
-                reachable: &mut reachable_bvh,
-                cache: &mut cache_bvh,
-            };
-            let want = probe_hits(s, &all, reach, scale, &mut bvh);
+            let got = local.hits(s, list, reach);
+            let want = bvh.hits(s, None, reach);
             let bits = |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
             assert_eq!(bits(got), bits(want), "sample at {:?}", s.position);
             hits += want.iter().flatten().count();
             if list.is_some() {
-                if reachable.is_empty() {
+                if local.reachable.is_empty() {
                     none += 1;
-                } else if reachable.len() <= AMONG_LIMIT {
+                } else if local.reachable.len() <= AMONG_LIMIT {
                     among += 1;
                 }
             }

@@ -186,6 +186,19 @@ fn sun_straight_down_casts_the_exact_footprint() {
     }
 }
 
+/// A floor texel's value `e` at `p` beside the box [lo, hi] under a point light of intensity
+/// 20 at `lp`: (in the umbra, is `e` right — 0 in the umbra, E = I·cosθ/d² outside), or `None`
+/// within a hair (0.01) of the exact shadow boundary, where no verdict is fair.
+fn umbra_verdict(p: Vec3, e: f32, lp: Vec3, lo: Vec3, hi: Vec3) -> Option<(bool, bool)> {
+    if segment_hits_box(p, lp, lo + 0.01, hi - 0.01) {
+        Some((true, e == 0.0))
+    } else if !segment_hits_box(p, lp, lo - 0.01, hi + 0.01) {
+        Some((false, rel(e, point_over_plane(20.0, lp, p)) <= 1e-4))
+    } else {
+        None
+    }
+}
+
 /// A box on a floor under a point light: umbra texels dark, lit texels exact. Texels whose
 /// sample is within a hair of the exact shadow boundary are not judged.
 #[test]
@@ -208,20 +221,10 @@ fn box_on_floor_umbra_is_exact_geometry() {
             if p.y.abs() > 1e-6 || (p.x.abs() <= 0.5 && p.z.abs() <= 0.5) {
                 continue; // box faces, or floor under the box
             }
-            // Shrink/grow the box slightly: only unambiguous texels are judged.
-            let shadow_in = segment_hits_box(p, lp, lo + 0.01, hi - 0.01);
-            let shadow_out = segment_hits_box(p, lp, lo - 0.01, hi + 0.01);
-            let e = point_over_plane(20.0, lp, p);
-            if shadow_in {
-                dark += 1;
-                if v[0] != 0.0 {
-                    wrong += 1;
-                }
-            } else if !shadow_out {
-                lit += 1;
-                if rel(v[0], e) > 1e-4 {
-                    wrong += 1;
-                }
+            match umbra_verdict(p, v[0], lp, lo, hi) {
+                Some((true, right)) => (dark, wrong) = (dark + 1, wrong + !right as u32),
+                Some((false, right)) => (lit, wrong) = (lit + 1, wrong + !right as u32),
+                None => {}
             }
         }
         assert!(dark > 20 && lit > 500, "{dark} dark, {lit} lit");
@@ -269,19 +272,10 @@ fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
             if p.x.abs() <= 0.5 && p.z.abs() <= 0.5 {
                 continue;
             }
-            let shadow_in = segment_hits_box(p, lp, lo + 0.01, hi - 0.01);
-            let shadow_out = segment_hits_box(p, lp, lo - 0.01, hi + 0.01);
-            let e = point_over_plane(20.0, lp, p);
-            if shadow_in {
-                dark += 1;
-                if v[0] != 0.0 {
-                    wrong += 1;
-                }
-            } else if !shadow_out {
-                lit += 1;
-                if rel(v[0], e) > 1e-4 {
-                    wrong += 1;
-                }
+            match umbra_verdict(p, v[0], lp, lo, hi) {
+                Some((true, right)) => (dark, wrong) = (dark + 1, wrong + !right as u32),
+                Some((false, right)) => (lit, wrong) = (lit + 1, wrong + !right as u32),
+                None => {}
             }
         }
         assert!(dark > 20 && lit > 500, "{dark} dark, {lit} lit");

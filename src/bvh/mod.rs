@@ -184,10 +184,9 @@ impl Occluders {
             // The WGSL traversal keeps a small fixed stack; tiny leaves keep it shallow and simple.
             params.max_prims_per_leaf = params.max_prims_per_leaf.min(4);
         }
-        let mut t = Duration::ZERO;
         let mut kept = None;
         let (tree, order) = match layout {
-            Layout::CwBvh if box_queries => {
+            Layout::CwBvh => {
                 let bvh2 = ploc_bvh2(&input, params);
                 let b = obvhs::cwbvh::bvh2_to_cwbvh::bvh2_to_cwbvh(
                     &bvh2,
@@ -195,7 +194,9 @@ impl Occluders {
                     true,
                     false,
                 );
-                kept = Some(bvh2);
+                if box_queries {
+                    kept = Some(bvh2);
+                }
                 let order = b.primitive_indices.clone();
                 (Tree::Cw(b), order)
             }
@@ -204,12 +205,8 @@ impl Occluders {
                 let order = b.primitive_indices.clone();
                 (Tree::Binary(b), order)
             }
-            Layout::CwBvh => {
-                let b = obvhs::cwbvh::builder::build_cwbvh_from_tris(&input, params, &mut t);
-                let order = b.primitive_indices.clone();
-                (Tree::Cw(b), order)
-            }
             Layout::Bvh2 => {
+                let mut t = Duration::ZERO;
                 let b = obvhs::bvh2::builder::build_bvh2_from_tris(&input, params, &mut t);
                 let order = b.primitive_indices.clone();
                 (Tree::Binary(b), order)
@@ -332,7 +329,8 @@ fn traversal_dir(dir: Vec3) -> Vec3A {
 
 /// The binary BVH obvhs's `build_cwbvh_from_tris` collapses into a CWBVH, built step for step
 /// as it builds it (PLOC over the triangles, or over their pre-split boxes; then reinsertion):
-/// the helper drops it, and both the box queries and [`Layout::Binary`] want it.
+/// the helper drops it, and the box queries and [`Layout::Binary`] want it, so every CPU layout
+/// is built from this.
 fn ploc_bvh2(input: &[Triangle], config: BvhBuildParams) -> Bvh2 {
     let mut bvh2 = if config.pre_split {
         let mut largest_half_area = 0.0f32;
@@ -541,6 +539,27 @@ mod bvh_test {
         [[a, b, cc], [a, cc, d]]
     }
 
+    /// `n` quads 0.6 wide over [-1, 1]² at heights 0.2–2.2, every third tilted up at a corner.
+    fn stacked_quads(n: usize, r: &mut impl FnMut() -> f32) -> Vec<[Vec3; 3]> {
+        (0..n)
+            .flat_map(|k| {
+                let (x, z, y) = (r() * 2.0 - 1.0, r() * 2.0 - 1.0, 0.2 + 2.0 * r());
+                quad_at(Vec3::new(x, y, z), 0.3, 0.1 * (k % 3) as f32)
+            })
+            .collect()
+    }
+
+    /// `n` random triangles about `size` across, in the cube [0, extent]³.
+    fn soup(n: usize, extent: f32, size: f32, r: &mut impl FnMut() -> f32) -> Vec<[Vec3; 3]> {
+        (0..n)
+            .map(|_| {
+                let c = Vec3::new(r(), r(), r()) * extent;
+                let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * size;
+                [v(), v(), v()]
+            })
+            .collect()
+    }
+
     #[test]
     fn both_layouts_agree_with_brute_force() {
         let mut tris = quad(1.0, 0.5);
@@ -597,12 +616,8 @@ mod bvh_test {
     fn the_hit_cache_finds_the_nearest_hit() {
         // Stacked quads at random heights: rays upwards meet several; the cached search must
         // return the same nearest distance as the plain one, whatever the cache holds.
-        let mut tris = Vec::new();
         let mut r = crate::lights::unit_stream(5);
-        for k in 0..300 {
-            let (x, z, y) = (r() * 2.0 - 1.0, r() * 2.0 - 1.0, 0.2 + 2.0 * r());
-            tris.extend(quad_at(Vec3::new(x, y, z), 0.3, 0.1 * (k % 3) as f32));
-        }
+        let tris = stacked_quads(300, &mut r);
         let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
         let mut cache = NO_OCCLUDER;
         let mut hits = 0;
@@ -636,13 +651,7 @@ mod bvh_test {
     #[test]
     fn box_queries_find_every_triangle_whose_box_meets() {
         let mut r = crate::lights::unit_stream(3);
-        let tris: Vec<[Vec3; 3]> = (0..2000)
-            .map(|_| {
-                let c = Vec3::new(r(), r(), r()) * 10.0;
-                let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * 0.4;
-                [v(), v(), v()]
-            })
-            .collect();
+        let tris = soup(2000, 10.0, 0.4, &mut r);
         let occ = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
         assert!(occ.has_box_queries());
         let mut out = Vec::new();
@@ -671,12 +680,8 @@ mod bvh_test {
 
     #[test]
     fn the_search_among_every_triangle_is_the_closest_hit() {
-        let mut tris = Vec::new();
         let mut r = crate::lights::unit_stream(8);
-        for k in 0..200 {
-            let (x, z, y) = (r() * 2.0 - 1.0, r() * 2.0 - 1.0, 0.2 + 2.0 * r());
-            tris.extend(quad_at(Vec3::new(x, y, z), 0.3, 0.1 * (k % 3) as f32));
-        }
+        let tris = stacked_quads(200, &mut r);
         let occ = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
         let every: Vec<u32> = (0..occ.tris.len() as u32).collect();
         let mut reach = Vec::new();
@@ -700,13 +705,7 @@ mod bvh_test {
     #[test]
     fn the_binary_tree_answers_like_the_cwbvh() {
         let mut r = crate::lights::unit_stream(13);
-        let tris: Vec<[Vec3; 3]> = (0..3000)
-            .map(|_| {
-                let c = Vec3::new(r(), r(), r()) * 4.0;
-                let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * 0.5;
-                [v(), v(), v()]
-            })
-            .collect();
+        let tris = soup(3000, 4.0, 0.5, &mut r);
         let cw = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
         let bin = Occluders::build_with_box_queries(&tris, Layout::Binary, BuildQuality::Medium);
         assert_eq!((cw.layout(), bin.layout()), (Layout::CwBvh, Layout::Binary));
