@@ -63,14 +63,39 @@ pub struct Origin {
     pub bary: [f32; 3],
 }
 
+/// A triangle in the atlas: what coverage needs. Most of a finely tessellated level's
+/// triangles get no sample at all, so their surface ([`Surface`]) is looked up only for a sample.
 struct UvTri {
     uv: [Vec2; 3],
+    page: u32,
+    /// Index into `Atlas::instances`, and into that instance's `triangles`.
+    atlas_instance: u32,
+    tri: u32,
+}
+
+/// A triangle's world-space corners, normals and material.
+struct Surface {
     p: [Vec3; 3],
     n: [Vec3; 3],
     material: u32,
-    page: u32,
+    /// Index into `Scene::instances`, and into that instance's `triangles`.
     instance: u32,
     face: u32,
+}
+
+impl Surface {
+    fn of(scene: &Scene, atlas: &Atlas, t: &UvTri) -> Self {
+        let iu = &atlas.instances[t.atlas_instance as usize];
+        let inst = &scene.instances[iu.instance];
+        let v = iu.triangles[t.tri as usize].map(|k| iu.vertices[k as usize].xref as usize);
+        Surface {
+            p: v.map(|x| inst.positions[x]),
+            n: v.map(|x| inst.normals[x]),
+            material: inst.material,
+            instance: iu.instance as u32,
+            face: iu.faces[t.tri as usize],
+        }
+    }
 }
 
 /// Hash of a texel's coordinates: the seed of everything random about it.
@@ -226,18 +251,15 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     let tris: Vec<UvTri> = atlas
         .instances
         .par_iter()
-        .flat_map_iter(|iu| {
-            let inst = &scene.instances[iu.instance];
-            iu.triangles.iter().zip(&iu.faces).map(move |(t, &face)| {
-                let v = t.map(|k| iu.vertices[k as usize]);
+        .enumerate()
+        .flat_map_iter(|(ai, iu)| {
+            iu.triangles.iter().enumerate().map(move |(k, t)| {
+                let v = t.map(|k| &iu.vertices[k as usize]);
                 UvTri {
                     uv: v.map(|v| v.uv),
-                    p: v.map(|v| inst.positions[v.xref as usize]),
-                    n: v.map(|v| inst.normals[v.xref as usize]),
-                    material: inst.material,
                     page: v[0].page,
-                    instance: iu.instance as u32,
-                    face,
+                    atlas_instance: ai as u32,
+                    tri: k as u32,
                 }
             })
         })
@@ -245,9 +267,9 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     // (texel key, triangle) pairs, sorted: texels in page/row/column order, candidates in
     // triangle order. Work comes in bands of rows of each triangle.
     let bands: Vec<(u32, u32)> = tris
-        .iter()
+        .par_iter()
         .enumerate()
-        .flat_map(|(ti, t)| {
+        .flat_map_iter(|(ti, t)| {
             let (_, rows) = texel_box(&t.uv, size);
             rows.step_by(BAND_ROWS as usize)
                 .map(move |y| (ti as u32, y))
@@ -308,14 +330,15 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                 let texel = (c * CHUNK + k) as u32;
                 let mut push = |ti: u32, b: [f32; 3], seed: u32| {
                     let t = &tris[ti as usize];
-                    let (sm, b) = make_sample(t, b, seed);
+                    let surface = Surface::of(scene, atlas, t);
+                    let (sm, b) = make_sample(&t.uv, &surface, b, seed);
                     out_s[n] = Sample { texel, ..sm };
                     out_f[n] = ti;
                     n += 1;
                     if traced {
                         origins.push(Origin {
-                            instance: t.instance,
-                            face: t.face,
+                            instance: surface.instance,
+                            face: surface.face,
                             bary: b,
                         });
                     }
@@ -428,7 +451,7 @@ fn inset(t: &[Vec2; 3], b: [f32; 3]) -> [f32; 3] {
 /// a flat triangle (normals = face normal) the point does not move; on a coarse sphere it sits
 /// where the smooth sphere would be, so shadow rays towards a light the shading normal faces
 /// leave the faceted mesh instead of striking the neighbouring facet (dark terminator bands).
-fn shading_point(t: &UvTri, b: [f32; 3]) -> Vec3 {
+fn shading_point(t: &Surface, b: [f32; 3]) -> Vec3 {
     let p = t.p[0] * b[0] + t.p[1] * b[1] + t.p[2] * b[2];
     let mut out = Vec3::ZERO;
     for ((v, n), w) in t.p.iter().zip(&t.n).zip(b) {
@@ -441,8 +464,8 @@ fn shading_point(t: &UvTri, b: [f32; 3]) -> Vec3 {
 }
 
 /// The sample at barycentrics `b` (moved inside the edges), and the barycentrics used.
-fn make_sample(t: &UvTri, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
-    let b = inset(&t.uv, b);
+fn make_sample(uv: &[Vec2; 3], t: &Surface, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
+    let b = inset(uv, b);
     let p = shading_point(t, b);
     let ng = (t.p[1] - t.p[0])
         .cross(t.p[2] - t.p[0])

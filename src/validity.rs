@@ -12,7 +12,7 @@
 
 use crate::bvh::{NO_OCCLUDER, Occluders, offset_ray_origin};
 use crate::lights::{hash_to_unit, orthonormal_basis, sin_cos_turns};
-use crate::raster::{Origin, Sample, Samples, Texel};
+use crate::raster::{Sample, Samples, Texel};
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -143,6 +143,9 @@ const AMONG_LIMIT: usize = 24;
 /// The most triangles a neighbourhood holds; a triangle with more near it (a floor under a
 /// whole level's furniture) has its samples probe the BVH.
 const NEAR_LIMIT: usize = 128;
+/// The most triangles a box query may return where the plane filter then thins them (most of
+/// a box round a floor triangle lies below the floor).
+const QUERY_LIMIT: usize = 4 * NEAR_LIMIT;
 /// Fewest samples a triangle must have for its neighbourhood to be gathered: one box query
 /// costs about as much as a few samples' probes, so finely tessellated geometry (more
 /// triangles than texels) probes the BVH instead.
@@ -155,12 +158,48 @@ const REACH_MARGIN: f32 = 1.01;
 /// can reach — unless there are more than [`NEAR_LIMIT`] (the triangle is crowded) or it has
 /// fewer than [`MIN_SAMPLES`] samples. A hit within reach lies within reach of its probe's
 /// origin, so its triangle's box meets the box of the rasterised triangle's probe origins grown
-/// by the reach.
+/// by the reach; and every probe leaves into the half-space above its face, so where the
+/// samples share one face normal, a triangle wholly below the lowest origin is out of reach
+/// too ([`Occluders::retain_above`]).
 struct Neighbourhoods {
     /// Triangle `f`'s neighbours are `list[start[f]..start[f + 1]]`.
     list: Vec<u32>,
     start: Vec<u32>,
     crowded: Vec<bool>,
+}
+
+/// What gathering knows of one triangle's samples: the box of their probe origins, how many,
+/// and — where they all share one face normal `up` — the lowest origin along it: a probe can
+/// only meet triangles with a vertex above that level.
+#[derive(Clone, Copy)]
+struct Gathered {
+    lo: Vec3,
+    hi: Vec3,
+    n: u32,
+    up: Option<Vec3>,
+    level: f32,
+}
+
+impl Gathered {
+    const EMPTY: Self = Gathered {
+        lo: Vec3::INFINITY,
+        hi: Vec3::NEG_INFINITY,
+        n: 0,
+        up: None,
+        level: f32::INFINITY,
+    };
+
+    fn add(&mut self, o: Vec3, ng: Vec3) {
+        self.lo = self.lo.min(o);
+        self.hi = self.hi.max(o);
+        self.up = match (self.n, self.up) {
+            (0, _) => Some(ng),
+            (_, Some(u)) if u == ng => Some(u),
+            _ => None,
+        };
+        self.level = self.level.min(o.dot(ng));
+        self.n += 1;
+    }
 }
 
 impl Neighbourhoods {
@@ -176,21 +215,23 @@ impl Neighbourhoods {
             return None;
         }
         let faces = triangles.iter().max().map_or(0, |&m| m as usize + 1);
-        let empty = (
-            Vec3::splat(f32::INFINITY),
-            Vec3::splat(f32::NEG_INFINITY),
-            0u32,
-        );
-        let mut boxes = vec![empty; faces];
+        let mut boxes = vec![Gathered::EMPTY; faces];
         for (s, &f) in samples.iter().zip(triangles) {
             let ng = Vec3::from(s.geo_normal);
             let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-            let b = &mut boxes[f as usize];
-            *b = (b.0.min(o), b.1.max(o), b.2 + 1);
+            boxes[f as usize].add(o, ng);
         }
         let lists: Vec<Option<Vec<u32>>> = boxes
             .par_iter()
-            .map_init(Vec::new, |out, &(lo, hi, n)| {
+            .map_init(Vec::new, |out, g| {
+                let Gathered {
+                    lo,
+                    hi,
+                    n,
+                    up,
+                    level,
+                    ..
+                } = *g;
                 if n == 0 {
                     return Some(Vec::new());
                 }
@@ -200,10 +241,20 @@ impl Neighbourhoods {
                 let ulps = lo.abs().max(hi.abs()).max_element() * (8.0 * f32::EPSILON);
                 let grow = Vec3::splat(reach * REACH_MARGIN + ulps);
                 let (lo, hi) = (lo - grow, hi + grow);
-                let fits = lo.is_finite()
-                    && hi.is_finite()
-                    && all.triangles_in_box(lo, hi, NEAR_LIMIT, out);
-                fits.then(|| out.clone())
+                let limit = if up.is_some() {
+                    QUERY_LIMIT
+                } else {
+                    NEAR_LIMIT
+                };
+                let fits =
+                    lo.is_finite() && hi.is_finite() && all.triangles_in_box(lo, hi, limit, out);
+                if !fits {
+                    return None;
+                }
+                if let Some(up) = up {
+                    all.retain_above(up, level, out);
+                }
+                (out.len() <= NEAR_LIMIT).then(|| out.clone())
             })
             .collect();
         let mut near = Neighbourhoods {
@@ -286,36 +337,47 @@ pub fn drop_invalid(
     if n_bad == 0 {
         return Dropped::default();
     }
-    let traced = !samples.origins.is_empty();
-    let mut out_s: Vec<Sample> = Vec::with_capacity(samples.samples.len() - n_bad);
-    let mut out_o: Vec<Origin> = Vec::new();
-    let mut out_t: Vec<Texel> = Vec::with_capacity(samples.texels.len());
-    let mut dropped_texels = 0;
-    for t in &samples.texels {
-        let first = out_s.len() as u32;
-        for k in t.first..t.first + t.count {
-            if !bad[k as usize] {
-                let mut s = samples.samples[k as usize];
-                s.texel = out_t.len() as u32;
-                out_s.push(s);
+    // Close up in place: every sample and texel moves down or stays, so no second copy of
+    // the samples (at 28 M samples a fresh one was 1.4 GB of pages to fault in and zero).
+    let Samples {
+        samples: ss,
+        texels: ts,
+        origins: os,
+        ..
+    } = samples;
+    let traced = !os.is_empty();
+    let texels = ts.len();
+    let (mut ws, mut wt) = (0, 0);
+    for i in 0..texels {
+        let t = ts[i];
+        let first = ws;
+        for k in t.first as usize..(t.first + t.count) as usize {
+            if !bad[k] {
+                ss[ws] = Sample {
+                    texel: wt as u32,
+                    ..ss[k]
+                };
                 if traced {
-                    out_o.push(samples.origins[k as usize]);
+                    os[ws] = os[k];
                 }
+                ws += 1;
             }
         }
-        let count = out_s.len() as u32 - first;
-        if count == 0 {
-            dropped_texels += 1;
-            continue;
+        if ws > first {
+            ts[wt] = Texel {
+                first: first as u32,
+                count: (ws - first) as u32,
+                ..t
+            };
+            wt += 1;
         }
-        out_t.push(Texel { first, count, ..*t });
     }
-    samples.samples = out_s;
-    samples.texels = out_t;
-    samples.origins = out_o;
+    ss.truncate(ws);
+    ts.truncate(wt);
+    os.truncate(if traced { ws } else { 0 });
     Dropped {
         samples: n_bad as u64,
-        texels: dropped_texels,
+        texels: (texels - wt) as u64,
     }
 }
 
@@ -422,6 +484,120 @@ mod validity_test {
         assert!(
             hits > 200 && among > 500 && none > 500,
             "{hits} {among} {none}"
+        );
+    }
+
+    /// A closed cube of half-side `h` at the origin, wound to face outwards.
+    fn cube(h: f32) -> Vec<[Vec3; 3]> {
+        let mut tris = Vec::new();
+        for axis in 0..3 {
+            for sign in [-1.0f32, 1.0] {
+                let n = Vec3::AXES[axis] * sign;
+                let (u, v) = (Vec3::AXES[(axis + 1) % 3], Vec3::AXES[(axis + 2) % 3]);
+                let c = |a: f32, b: f32| (n + u * a + v * b) * h;
+                let q = [c(-1.0, -1.0), c(1.0, -1.0), c(1.0, 1.0), c(-1.0, 1.0)];
+                for t in [[q[0], q[1], q[2]], [q[0], q[2], q[3]]] {
+                    let out = (t[1] - t[0]).cross(t[2] - t[0]).dot(n) > 0.0;
+                    tris.push(if out { t } else { [t[0], t[2], t[1]] });
+                }
+            }
+        }
+        tris
+    }
+
+    #[test]
+    fn dropping_closes_up_samples_texels_and_origins_in_order() {
+        use crate::raster::Origin;
+        // A floor row of texels, two samples each, through a cube of half-side 0.15 that
+        // stands in it: samples with |x| < 0.15 are inside (every probe from them reaches a
+        // wall within 0.2, the probe reach at texel size 0.1).
+        let all = Occluders::build(
+            &cube(0.15),
+            crate::bvh::Layout::Binary,
+            crate::bvh::BuildQuality::Medium,
+        );
+        let (mut samples, mut texels, mut origins) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..25u32 {
+            let first = samples.len() as u32;
+            for x in [
+                -0.6 + 0.05 * k as f32 + 0.024,
+                -0.6 + 0.05 * k as f32 + 0.054,
+            ] {
+                origins.push(Origin {
+                    instance: 0,
+                    face: samples.len() as u32,
+                    bary: [x, 0.0, 0.0],
+                });
+                samples.push(Sample {
+                    position: [x, 0.0, 0.0],
+                    normal: [0.0, 1.0, 0.0],
+                    geo_normal: [0.0, 1.0, 0.0],
+                    seed: samples.len() as u32,
+                    texel: k,
+                    ..bytemuck::Zeroable::zeroed()
+                });
+            }
+            texels.push(Texel {
+                page: 0,
+                x: k,
+                y: 0,
+                first,
+                count: 2,
+            });
+        }
+        let inside = |x: f32| x.abs() < 0.15;
+        let want: Vec<u32> = (0..samples.len() as u32)
+            .filter(|&i| !inside(samples[i as usize].position[0]))
+            .collect();
+        let before = samples.clone();
+        let mut all_samples = Samples {
+            samples,
+            texels,
+            origins,
+            triangles: Vec::new(),
+        };
+        let dropped = drop_invalid(&mut all_samples, &all, 0.1, 1.0);
+        let Samples {
+            samples,
+            texels,
+            origins,
+            ..
+        } = &all_samples;
+        // The kept samples are exactly the outside ones, in order, each with its own origin.
+        let kept: Vec<u32> = origins.iter().map(|o| o.face).collect();
+        assert_eq!(kept, want);
+        assert_eq!(samples.len(), want.len());
+        for (s, &i) in samples.iter().zip(&want) {
+            let b = before[i as usize];
+            assert_eq!((s.position, s.seed), (b.position, b.seed));
+        }
+        // Texels: consecutive runs, each sample naming its own texel; wholly inside ones gone,
+        // the two straddling a wall (x -0.176 | -0.146 and 0.124 | 0.154) keep one sample.
+        let mut next = 0;
+        for (ti, t) in texels.iter().enumerate() {
+            assert_eq!(t.first, next);
+            assert!(t.count > 0);
+            for s in &samples[t.first as usize..(t.first + t.count) as usize] {
+                assert_eq!(s.texel as usize, ti);
+            }
+            next += t.count;
+        }
+        assert_eq!(next as usize, samples.len());
+        assert_eq!(texels.iter().filter(|t| t.count == 1).count(), 2);
+        let gone_texels = (0..25)
+            .filter(|&k| {
+                let x = -0.6 + 0.05 * k as f32;
+                inside(x + 0.024) && inside(x + 0.054)
+            })
+            .count();
+        assert!(gone_texels > 3);
+        assert_eq!(texels.len(), 25 - gone_texels);
+        assert_eq!(
+            dropped,
+            Dropped {
+                samples: (50 - want.len()) as u64,
+                texels: gone_texels as u64
+            }
         );
     }
 

@@ -14,6 +14,7 @@ use obvhs::{
     BvhBuildParams, aabb::Aabb, bvh2::Bvh2, bvh2::reinsertion::ReinsertionOptimizer, cwbvh::CwBvh,
     ploc::PlocBuilder, ray::Ray, triangle::Triangle,
 };
+use rayon::prelude::*;
 use std::time::Duration;
 
 pub use offset::offset_ray_origin;
@@ -172,7 +173,7 @@ impl Occluders {
             lo.abs().max(hi.abs()).max_element(),
         );
         let input: Vec<Triangle> = tris
-            .iter()
+            .par_iter()
             .map(|t| Triangle {
                 v0: (t[0] * space).into(),
                 v1: (t[1] * space).into(),
@@ -213,7 +214,7 @@ impl Occluders {
             }
         };
         let tris = order
-            .iter()
+            .par_iter()
             .map(|&i| {
                 let t = &input[i as usize];
                 [t.v0, t.v1, t.v2]
@@ -433,6 +434,21 @@ impl Occluders {
                 out.push(i);
             }
         }
+    }
+
+    /// Keep in `among` the triangles with a vertex above the plane of points p with
+    /// p · `up` = `level` (world units; a few ULPs of the coordinates below counts as above, so
+    /// rounding never drops one that [`reachable`](Self::reachable) would keep for an origin
+    /// at or above that plane).
+    pub fn retain_above(&self, up: Vec3, level: f32, among: &mut Vec<u32>) {
+        let up = Vec3A::from(up);
+        let level = level * self.space;
+        among.retain(|&i| {
+            let [a, b, c] = self.tris[i as usize];
+            let top = a.dot(up).max(b.dot(up)).max(c.dot(up));
+            let scale = a.abs().max(b.abs()).max(c.abs()).max_element() + level.abs();
+            top > level - scale * (16.0 * f32::EPSILON)
+        });
     }
 
     /// The nearest of the triangles `among` hit in (0, tmax), and its distance (world units):
@@ -676,6 +692,47 @@ mod bvh_test {
         let mut occ = occ;
         occ.drop_box_queries();
         assert!(!occ.triangles_in_box(Vec3::ZERO, Vec3::splat(10.0), usize::MAX, &mut out));
+    }
+
+    #[test]
+    fn the_plane_filter_keeps_every_triangle_an_origin_above_can_reach() {
+        let mut r = crate::lights::unit_stream(11);
+        // Far from the origin, so the filter's rounding allowance is what keeps the edge cases.
+        let base = Vec3::splat(4000.0);
+        let mut tris: Vec<[Vec3; 3]> = soup(3000, 10.0, 0.6, &mut r)
+            .into_iter()
+            .map(|t| t.map(|v| v + base))
+            .collect();
+        let up = Vec3::new(0.3, 0.9, -0.2).normalize();
+        let level = (base + Vec3::splat(5.0)).dot(up);
+        // Triangles lying in the plane, and with one vertex on it.
+        let (t, b) = crate::lights::orthonormal_basis(up);
+        for k in 0..50 {
+            let c = base + Vec3::splat(5.0) + t * (k as f32 * 0.1);
+            tris.push([c, c + t * 0.3, c + b * 0.3]);
+            tris.push([c, c + t * 0.3 - up * 0.2, c + b * 0.3 - up * 0.1]);
+        }
+        let occ = Occluders::build(&tris, Layout::Binary, BuildQuality::Medium);
+        let all: Vec<u32> = (0..occ.tris.len() as u32).collect();
+        let (mut kept, mut reached) = (all.clone(), Vec::new());
+        occ.retain_above(up, level, &mut kept);
+        let mut out = Vec::new();
+        for _ in 0..200 {
+            // Origins on the plane or above it, spread over the soup.
+            let p = base + Vec3::new(r(), r(), r()) * 10.0;
+            let o = p - up * (p.dot(up) - level) + up * (r() * 0.01).max(0.0);
+            occ.reachable(o, up, 100.0, &all, &mut out);
+            reached.extend(&out);
+        }
+        reached.sort_unstable();
+        reached.dedup();
+        assert!(reached.len() > 500, "{}", reached.len());
+        for i in &reached {
+            assert!(kept.binary_search(i).is_ok(), "triangle {i} dropped");
+        }
+        // And it filters: the triangles wholly below the plane go.
+        let below = all.len() - kept.len();
+        assert!(below > 1000, "{below} dropped of {}", all.len());
     }
 
     #[test]
