@@ -65,16 +65,17 @@ pub fn occluder_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
 }
 
 /// The triangles of the instances `keep` accepts, in world space (instance, then triangle order).
-pub fn triangles(scene: &Scene, keep: impl Fn(&MeshInstance) -> bool) -> Vec<[Vec3; 3]> {
-    let mut out = Vec::new();
-    for i in scene.instances.iter().filter(|i| keep(i)) {
-        out.par_extend(
+pub fn triangles(scene: &Scene, keep: impl Fn(&MeshInstance) -> bool + Sync) -> Vec<[Vec3; 3]> {
+    scene
+        .instances
+        .par_iter()
+        .filter(|i| keep(i))
+        .flat_map_iter(|i| {
             i.triangles
-                .par_iter()
-                .map(|t| t.map(|k| i.positions[k as usize])),
-        );
-    }
-    out
+                .iter()
+                .map(move |t| t.map(|k| i.positions[k as usize]))
+        })
+        .collect()
 }
 
 /// An obvhs BVH over boxes, asked which boxes meet a query box: per-light "occluders in range"
