@@ -529,8 +529,9 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
     let exposure = output::png::auto_exposure(&baked.pages.iter().collect::<Vec<_>>());
     for (i, page) in baked.pages.iter().enumerate() {
         let file = format!("{stem}_lm{i}.exr");
-        let tmp = st.path_for(&dir.join(&file));
-        clamped += output::exr::write_page(&tmp, page, p.settings.half_float)?;
+        let (bytes, c) = output::exr::encode_page(page, p.settings.half_float)?;
+        st.write(&dir.join(&file), &bytes)?;
+        clamped += c;
         pages.push(PageInfo {
             file: file.clone(),
             width: page.width as u32,

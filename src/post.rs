@@ -4,23 +4,36 @@
 
 use crate::output::exr::Page;
 use crate::raster::Texel;
+use rayon::prelude::*;
 
-/// Pages with every covered texel set.
+/// Pages with every covered texel set, one page per thread. Texels come in page order (raster
+/// emits them by page, row and column), so each page's are one run.
 pub fn build_pages(pages: u32, size: u32, texels: &[Texel], values: &[[f32; 3]]) -> Vec<Page> {
     let n = size as usize;
-    let mut out: Vec<Page> = (0..pages)
-        .map(|_| Page {
-            width: n,
-            height: n,
-            rgba: vec![[0.0; 4]; n * n],
+    let in_order = texels.is_sorted_by_key(|t| t.page);
+    (0..pages)
+        .into_par_iter()
+        .map(|p| {
+            let mut page = Page {
+                width: n,
+                height: n,
+                rgba: vec![[0.0; 4]; n * n],
+            };
+            let run = if in_order {
+                texels.partition_point(|t| t.page < p)..texels.partition_point(|t| t.page <= p)
+            } else {
+                0..texels.len()
+            };
+            for (t, v) in texels[run.clone()].iter().zip(&values[run]) {
+                if t.page == p {
+                    let clean = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
+                    page.rgba[t.y as usize * n + t.x as usize] =
+                        [clean[0], clean[1], clean[2], 1.0];
+                }
+            }
+            page
         })
-        .collect();
-    for (t, v) in texels.iter().zip(values) {
-        let clean = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
-        out[t.page as usize].rgba[t.y as usize * n + t.x as usize] =
-            [clean[0], clean[1], clean[2], 1.0];
-    }
-    out
+        .collect()
 }
 
 /// Grow covered texels outwards by `passes` rings: each empty texel next to filled ones takes
@@ -31,53 +44,65 @@ pub fn build_pages(pages: u32, size: u32, texels: &[Texel], values: &[[f32; 3]])
 /// second. Neighbours are summed in the same fixed order whatever the frontier's order, so the
 /// result is the same as a full scan's, bit for bit.
 pub fn dilate(page: &mut Page, passes: u32) {
-    let (w, h) = (page.width as i64, page.height as i64);
+    let (w, h) = (page.width, page.height);
     let mut filled: Vec<bool> = page.rgba.iter().map(|p| p[3] > 0.0).collect();
     let mut frontier: Vec<usize> = (0..filled.len()).filter(|&i| filled[i]).collect();
     let mut queued = vec![false; filled.len()];
-    let neighbours = |i: usize| {
-        let (x, y) = (i as i64 % w, i as i64 / w);
-        (-1..=1i64)
-            .flat_map(move |dy| (-1..=1i64).map(move |dx| (x + dx, y + dy, dx, dy)))
-            .filter(move |&(nx, ny, dx, dy)| {
-                (dx, dy) != (0, 0) && nx >= 0 && ny >= 0 && nx < w && ny < h
-            })
-            .map(move |(nx, ny, _, _)| (ny * w + nx) as usize)
-    };
+    let mut candidates = Vec::new();
+    let mut updates: Vec<(usize, [f32; 3])> = Vec::new();
     for _ in 0..passes {
-        let mut candidates = Vec::new();
+        candidates.clear();
         for &f in &frontier {
-            for j in neighbours(f) {
+            each_neighbour(f, w, h, |j| {
                 if !filled[j] && !queued[j] {
                     queued[j] = true;
                     candidates.push(j);
                 }
-            }
+            });
         }
         if candidates.is_empty() {
             break;
         }
-        let updates: Vec<(usize, [f32; 3])> = candidates
-            .iter()
-            .map(|&i| {
-                let (mut acc, mut k) = ([0.0f32; 3], 0);
-                for j in neighbours(i) {
-                    if filled[j] {
-                        for (a, v) in acc.iter_mut().zip(page.rgba[j]) {
-                            *a += v;
-                        }
-                        k += 1;
-                    }
+        updates.clear();
+        updates.extend(candidates.iter().map(|&i| {
+            let (mut acc, mut k) = ([0.0f32; 3], 0);
+            each_neighbour(i, w, h, |j| {
+                if filled[j] {
+                    let v = page.rgba[j];
+                    acc = [acc[0] + v[0], acc[1] + v[1], acc[2] + v[2]];
+                    k += 1;
                 }
-                (i, acc.map(|a| a / k as f32))
-            })
-            .collect();
+            });
+            (i, acc.map(|a| a / k as f32))
+        }));
         for &(i, c) in &updates {
             page.rgba[i] = [c[0], c[1], c[2], 0.0];
             filled[i] = true;
             queued[i] = false;
         }
-        frontier = candidates;
+        std::mem::swap(&mut frontier, &mut candidates);
+    }
+}
+
+/// Calls `f` with each of texel `i`'s 8 neighbours on a `w`×`h` page, row by row from the one
+/// above (the order the sums are taken in, so the result never depends on the frontier's).
+/// Interior texels — nearly all — skip the bounds checks.
+#[inline(always)]
+fn each_neighbour(i: usize, w: usize, h: usize, mut f: impl FnMut(usize)) {
+    let (x, y) = (i % w, i / w);
+    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+        let (up, down) = (i - w, i + w);
+        for j in [up - 1, up, up + 1, i - 1, i + 1, down - 1, down, down + 1] {
+            f(j);
+        }
+        return;
+    }
+    for ny in y.saturating_sub(1)..(y + 2).min(h) {
+        for nx in x.saturating_sub(1)..(x + 2).min(w) {
+            if (nx, ny) != (x, y) {
+                f(ny * w + nx);
+            }
+        }
     }
 }
 
@@ -179,6 +204,46 @@ mod post_test {
                 |p: &Page| -> Vec<u32> { p.rgba.iter().flatten().map(|v| v.to_bits()).collect() };
             assert_eq!(bits(&a[0]), bits(&b[0]), "{passes} passes");
         }
+    }
+
+    #[test]
+    fn every_texel_lands_on_its_own_page_in_order_or_not() {
+        let texels: Vec<Texel> = (0..60u32)
+            .map(|i| Texel {
+                page: i / 20,
+                x: i % 7,
+                y: i % 5,
+                first: i,
+                count: 1,
+            })
+            .collect();
+        let values: Vec<[f32; 3]> = (0..60).map(|i| [i as f32, 1.0, 2.0]).collect();
+        let check = |pages: &[Page], texels: &[Texel], values: &[[f32; 3]]| {
+            assert_eq!(pages.len(), 4, "the empty fourth page is there too");
+            let mut covered = 0;
+            for (p, page) in pages.iter().enumerate() {
+                for (i, px) in page.rgba.iter().enumerate() {
+                    let at = texels
+                        .iter()
+                        .zip(values)
+                        .rfind(|(t, _)| t.page as usize == p && (t.y * 8 + t.x) as usize == i);
+                    match at {
+                        Some((_, v)) => {
+                            assert_eq!(*px, [v[0], v[1], v[2], 1.0]);
+                            covered += 1;
+                        }
+                        None => assert_eq!(*px, [0.0; 4]),
+                    }
+                }
+            }
+            assert_eq!(covered, 3 * 20);
+        };
+        check(&build_pages(4, 8, &texels, &values), &texels, &values);
+        // Out of page order (never from raster, but still right).
+        let (mut t2, mut v2) = (texels.clone(), values.clone());
+        t2.reverse();
+        v2.reverse();
+        check(&build_pages(4, 8, &t2, &v2), &t2, &v2);
     }
 
     #[test]

@@ -35,13 +35,6 @@ impl Staging {
         Ok(())
     }
 
-    /// A temporary path for a writer that needs a path (the EXR encoder); `dest` on commit.
-    pub fn path_for(&mut self, dest: &Path) -> PathBuf {
-        let tmp = tmp_name(dest);
-        self.files.push((tmp.clone(), dest.to_path_buf()));
-        tmp
-    }
-
     /// sha256 of every staged file, by destination file name.
     pub fn hashes(&self) -> Result<std::collections::BTreeMap<String, String>> {
         let mut out = std::collections::BTreeMap::new();
