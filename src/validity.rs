@@ -10,7 +10,7 @@
 //! reach two texels, so only geometry that matters at the lightmap's resolution counts.
 //! Cost on zdm2 (28.5 M samples): see README, "Performance".
 
-use crate::bvh::{NO_OCCLUDER, Occluders, offset_ray_origin};
+use crate::bvh::{NO_OCCLUDER, Occluders, Reach, offset_ray_origin};
 use crate::lights::{hash_to_unit, orthonormal_basis, sin_cos_turns};
 use crate::raster::{Sample, Samples, Texel};
 use glam::Vec3;
@@ -79,7 +79,7 @@ impl<'a> Prober<'a> {
     fn hits(
         &mut self,
         s: &Sample,
-        near: Option<&[u32]>,
+        near: Option<Near>,
         reach: f32,
     ) -> [Option<(f32, bool)>; PROBES as usize] {
         let all = self.all;
@@ -87,8 +87,9 @@ impl<'a> Prober<'a> {
         let origin = offset_ray_origin(Vec3::from(s.position), ng, self.scene_scale);
         // Every probe leaves into the half-space above the face (70° from its normal at most),
         // so only triangles with a vertex above it and within reach can be met.
-        let among = near.and_then(|near| {
-            all.reachable(origin, ng, reach * REACH_MARGIN, near, &mut self.reachable);
+        let among = near.and_then(|(near, data)| {
+            let reach = reach * REACH_MARGIN;
+            all.reachable_in(origin, ng, reach, near, data, &mut self.reachable);
             (self.reachable.len() <= AMONG_LIMIT).then_some(&self.reachable[..])
         });
         if among.is_some_and(|a| a.is_empty()) {
@@ -109,7 +110,7 @@ impl<'a> Prober<'a> {
     }
 
     /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
-    fn inside(&mut self, s: &Sample, near: Option<&[u32]>) -> bool {
+    fn inside(&mut self, s: &Sample, near: Option<Near>) -> bool {
         self.hits(s, near, REACH_TEXELS * self.texel_size)
             .iter()
             .any(|h| h.is_some_and(|(_, back)| back))
@@ -119,7 +120,7 @@ impl<'a> Prober<'a> {
     /// SCREEN_TEXELS, is the first sample inside). The nearest hit within SCREEN_TEXELS, when it
     /// is closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes
     /// answers both, so a texel with one sample costs PROBES rays, not twice that.
-    fn screen(&mut self, s: &Sample, near: Option<&[u32]>) -> (bool, bool) {
+    fn screen(&mut self, s: &Sample, near: Option<Near>) -> (bool, bool) {
         let hits = self.hits(s, near, SCREEN_TEXELS * self.texel_size);
         let reach = REACH_TEXELS * self.texel_size;
         let near = hits.iter().any(Option::is_some);
@@ -129,6 +130,9 @@ impl<'a> Prober<'a> {
         (near, inside)
     }
 }
+
+/// A sample's neighbourhood: the triangles, and what the per-sample filter needs of each.
+type Near<'a> = (&'a [u32], &'a [Reach]);
 
 /// Hit-cache slots, one per probe, for a run of neighbouring samples.
 type Cache = [u32; PROBES as usize];
@@ -164,6 +168,10 @@ const REACH_MARGIN: f32 = 1.01;
 struct Neighbourhoods {
     /// Triangle `f`'s neighbours are `list[start[f]..start[f + 1]]`.
     list: Vec<u32>,
+    /// For each entry of `list`, its box and its top along the face normal its rasterised
+    /// triangle's samples share ([`Occluders::reach_of`]): each sample's filter then costs a box
+    /// test and a comparison per neighbour.
+    reach: Vec<Reach>,
     start: Vec<u32>,
     crowded: Vec<bool>,
 }
@@ -221,7 +229,7 @@ impl Neighbourhoods {
             let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
             boxes[f as usize].add(o, ng);
         }
-        let lists: Vec<Option<Vec<u32>>> = boxes
+        let lists: Vec<Option<(Vec<u32>, Vec<Reach>)>> = boxes
             .par_iter()
             .map_init(Vec::new, |out, g| {
                 let Gathered {
@@ -230,10 +238,9 @@ impl Neighbourhoods {
                     n,
                     up,
                     level,
-                    ..
                 } = *g;
                 if n == 0 {
-                    return Some(Vec::new());
+                    return Some((Vec::new(), Vec::new()));
                 }
                 if n < MIN_SAMPLES {
                     return None; // a query would cost more than it saves
@@ -254,26 +261,34 @@ impl Neighbourhoods {
                 if let Some(up) = up {
                     all.retain_above(up, level, out);
                 }
-                (out.len() <= NEAR_LIMIT).then(|| out.clone())
+                (out.len() <= NEAR_LIMIT).then(|| {
+                    let reach = out.iter().map(|&t| all.reach_of(t, up)).collect();
+                    (out.clone(), reach)
+                })
             })
             .collect();
         let mut near = Neighbourhoods {
             list: Vec::new(),
+            reach: Vec::new(),
             start: Vec::with_capacity(faces + 1),
             crowded: Vec::with_capacity(faces),
         };
         for l in &lists {
             near.start.push(near.list.len() as u32);
             near.crowded.push(l.is_none());
-            near.list.extend(l.iter().flatten());
+            if let Some((list, reach)) = l {
+                near.list.extend(list);
+                near.reach.extend(reach);
+            }
         }
         near.start.push(near.list.len() as u32);
         Some(near)
     }
 
-    fn of(&self, face: u32) -> Option<&[u32]> {
+    fn of(&self, face: u32) -> Option<Near<'_>> {
         let f = face as usize;
-        (!self.crowded[f]).then(|| &self.list[self.start[f] as usize..self.start[f + 1] as usize])
+        let run = self.start[f] as usize..self.start[f + 1] as usize;
+        (!self.crowded[f]).then(|| (&self.list[run.clone()], &self.reach[run]))
     }
 }
 
@@ -612,7 +627,7 @@ mod validity_test {
         // One group for the whole floor: more than NEAR_LIMIT triangles near it.
         let one = vec![0; samples.len()];
         let near = Neighbourhoods::gather(&samples, &one, &all, 0.1, 3.0).unwrap();
-        assert_eq!(near.of(0), None);
+        assert!(near.of(0).is_none());
         // Without box queries there are no neighbourhoods at all.
         let plain = Occluders::build(
             &tris,

@@ -96,6 +96,17 @@ pub struct Occluders {
     pub space: f32,
 }
 
+/// A triangle's box and (for one face normal `up`) its highest vertex along it, occlusion
+/// space, with the magnitude of its coordinates: [`Occluders::reachable_in`]'s input.
+#[derive(Clone, Copy, Debug)]
+pub struct Reach {
+    lo: Vec3A,
+    hi: Vec3A,
+    /// max over the vertices of v · up; NaN where there is no one normal.
+    top: f32,
+    scale: f32,
+}
+
 /// Box queries (validity's neighbourhoods) run on a binary BVH: the tree itself for
 /// [`Layout::Binary`], the one a CWBVH was collapsed from (kept) for [`Layout::CwBvh`].
 struct BoxIndex {
@@ -436,6 +447,66 @@ impl Occluders {
         }
     }
 
+    /// What [`reachable_in`](Self::reachable_in) needs of triangle `i`, computed once for a
+    /// neighbourhood whose probes all leave faces with normal `up` (or any normal, `None`).
+    pub fn reach_of(&self, i: u32, up: Option<Vec3>) -> Reach {
+        let [a, b, c] = self.tris[i as usize];
+        let top = up.map_or(f32::NAN, |u| {
+            let u = Vec3A::from(u);
+            a.dot(u).max(b.dot(u)).max(c.dot(u))
+        });
+        Reach {
+            lo: a.min(b).min(c),
+            hi: a.max(b).max(c),
+            top,
+            scale: a.abs().max(b.abs()).max(c.abs()).max_element(),
+        }
+    }
+
+    /// [`reachable`](Self::reachable) with each triangle's box and highest vertex along `up`
+    /// computed beforehand (`data[k]` is [`reach_of`](Self::reach_of)`(among[k], …)`): the same
+    /// triangles, bit for bit. The box gap is the same arithmetic (subtracting the origin is
+    /// monotonic, so the box of the shifted vertices is the shifted box, exactly); the plane test
+    /// compares the precomputed top with the origin's level and, only where the two are within
+    /// rounding of each other, redoes the per-vertex test.
+    pub fn reachable_in(
+        &self,
+        origin: Vec3,
+        up: Vec3,
+        reach: f32,
+        among: &[u32],
+        data: &[Reach],
+        out: &mut Vec<u32>,
+    ) {
+        out.clear();
+        let o = Vec3A::from(origin * self.space);
+        let up = Vec3A::from(up);
+        let r = reach * self.space;
+        let level = o.dot(up);
+        let slack = 64.0 * f32::EPSILON * o.abs().max_element();
+        for (&i, d) in among.iter().zip(data) {
+            let gap = (d.lo - o).max(o - d.hi).max(Vec3A::ZERO);
+            if gap.length_squared() > r * r {
+                continue;
+            }
+            let margin = d.top - level;
+            let tol = slack + 64.0 * f32::EPSILON * d.scale;
+            let above = if margin > tol {
+                true
+            } else if margin < -tol {
+                false
+            } else {
+                // Within rounding of the plane, or no shared normal (NaN): the exact test.
+                let [a, b, c] = self.tris[i as usize];
+                let (a, b, c) = (a - o, b - o, c - o);
+                a.dot(up).max(b.dot(up)).max(c.dot(up)) > 0.0
+            };
+            if above {
+                out.push(i);
+            }
+        }
+    }
+
     /// Keep in `among` the triangles with a vertex above the plane of points p with
     /// p · `up` = `level` (world units; a few ULPs of the coordinates below counts as above, so
     /// rounding never drops one that [`reachable`](Self::reachable) would keep for an origin
@@ -733,6 +804,46 @@ mod bvh_test {
         // And it filters: the triangles wholly below the plane go.
         let below = all.len() - kept.len();
         assert!(below > 1000, "{below} dropped of {}", all.len());
+    }
+
+    #[test]
+    fn precomputed_reach_keeps_exactly_what_the_per_vertex_test_keeps() {
+        let mut r = crate::lights::unit_stream(12);
+        let base = Vec3::new(-3000.0, 700.0, 2500.0);
+        let up = Vec3::new(-0.2, 0.95, 0.1).normalize();
+        let (t, b) = crate::lights::orthonormal_basis(up);
+        let mut tris: Vec<[Vec3; 3]> = soup(2000, 4.0, 0.5, &mut r)
+            .into_iter()
+            .map(|t| t.map(|v| v + base))
+            .collect();
+        // Origins lie on one plane; triangles in it, touching it, a hair above and below it.
+        let on = |p: Vec3| p - up * (p - base).dot(up);
+        for k in 0..300 {
+            let c = on(base + Vec3::new(r(), r(), r()) * 4.0);
+            let lift = [0.0, 1e-4, -1e-4, 1e-6, -1e-6][k % 5];
+            tris.push([
+                c + up * lift,
+                c + t * 0.2 + up * lift,
+                c + b * 0.2 + up * lift,
+            ]);
+            tris.push([c, c + t * 0.2 - up * 0.1, c + b * 0.2 - up * 0.05]);
+        }
+        let occ = Occluders::build(&tris, Layout::Binary, BuildQuality::Medium);
+        let all: Vec<u32> = (0..occ.tris.len() as u32).collect();
+        let shared: Vec<Reach> = all.iter().map(|&i| occ.reach_of(i, Some(up))).collect();
+        let none: Vec<Reach> = all.iter().map(|&i| occ.reach_of(i, None)).collect();
+        let (mut want, mut got, mut got_none) = (Vec::new(), Vec::new(), Vec::new());
+        let mut kept = 0;
+        for _ in 0..300 {
+            let o = on(base + Vec3::new(r(), r(), r()) * 4.0);
+            occ.reachable(o, up, 0.8, &all, &mut want);
+            occ.reachable_in(o, up, 0.8, &all, &shared, &mut got);
+            occ.reachable_in(o, up, 0.8, &all, &none, &mut got_none);
+            assert_eq!(got, want);
+            assert_eq!(got_none, want);
+            kept += want.len();
+        }
+        assert!(kept > 1000, "{kept}");
     }
 
     #[test]
