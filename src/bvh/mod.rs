@@ -426,7 +426,9 @@ impl Occluders {
 
     /// The triangles of `among` that a ray from `origin` into the open half-space above the
     /// plane with normal `up` can meet within `reach` (world units), into `out` (cleared
-    /// first): those with a vertex above the plane and a bounding box within `reach`.
+    /// first): those with a vertex above the plane and a bounding box within `reach`. The
+    /// definition; validity runs [`reachable_in`](Self::reachable_in), which keeps the same
+    /// triangles from data computed once per neighbourhood.
     pub fn reachable(&self, origin: Vec3, up: Vec3, reach: f32, among: &[u32], out: &mut Vec<u32>) {
         out.clear();
         let o = Vec3A::from(origin * self.space);
