@@ -190,8 +190,8 @@ pub fn read_page(path: &Path) -> Result<Page> {
 mod exr_test {
     use super::*;
     use exr::prelude::{
-        Blocks, Compression, Encoding, Image, Layer, LayerAttributes, LineOrder, SpecificChannels,
-        Vec2, WritableImage,
+        AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer,
+        LayerAttributes, LineOrder, WritableImage,
     };
 
     /// The `exr` crate's own writer: the independent encoding the hand-written one must match.
@@ -202,38 +202,29 @@ mod exr_test {
             blocks: Blocks::ScanLines,
             line_order: LineOrder::Increasing,
         };
+        // One plane per channel, in either precision: one layer, whichever `half` is.
+        let plane = |k: usize| -> FlatSamples {
+            if half {
+                FlatSamples::F16(px.iter().map(|p| half_sample(p[k])).collect())
+            } else {
+                FlatSamples::F32(px.iter().map(|p| p[k]).collect())
+            }
+        };
+        let list = CHANNELS
+            .into_iter()
+            .map(|(name, k)| AnyChannel::new(name, plane(k)))
+            .collect();
+        let layer = Layer::new(
+            (w, page.height),
+            LayerAttributes::named("lightmap"),
+            encoding,
+            AnyChannels::sort(list),
+        );
         let mut out = std::io::Cursor::new(Vec::new());
-        if half {
-            let channels = SpecificChannels::rgba(|pos: Vec2<usize>| {
-                let p = px[pos.y() * w + pos.x()];
-                (
-                    half_sample(p[0]),
-                    half_sample(p[1]),
-                    half_sample(p[2]),
-                    half_sample(p[3]),
-                )
-            });
-            let layer = Layer::new(
-                (w, page.height),
-                LayerAttributes::named("lightmap"),
-                encoding,
-                channels,
-            );
-            Image::from_layer(layer).write().to_buffered(&mut out)
-        } else {
-            let channels = SpecificChannels::rgba(|pos: Vec2<usize>| {
-                let p = px[pos.y() * w + pos.x()];
-                (p[0], p[1], p[2], p[3])
-            });
-            let layer = Layer::new(
-                (w, page.height),
-                LayerAttributes::named("lightmap"),
-                encoding,
-                channels,
-            );
-            Image::from_layer(layer).write().to_buffered(&mut out)
-        }
-        .unwrap();
+        Image::from_layer(layer)
+            .write()
+            .to_buffered(&mut out)
+            .unwrap();
         out.into_inner()
     }
 
