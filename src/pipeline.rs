@@ -491,7 +491,7 @@ pub fn run(job: &Job) -> Result<Report> {
         .insert("total".into(), total.elapsed().as_secs_f64());
     let dir = &job.out_dir;
     let stem = stem_of(&job.input);
-    report.output_sha256 = st.hashes()?;
+    report.output_sha256 = st.hashes();
     if !p.unwrap_cached {
         st.write(
             &unwrap_cache_path(job),

@@ -15,8 +15,16 @@ use std::path::{Path, PathBuf};
 
 /// Files written under temporary names, renamed together on commit, removed on drop otherwise.
 pub struct Staging {
-    files: Vec<(PathBuf, PathBuf)>,
+    files: Vec<Staged>,
     committed: bool,
+}
+
+/// One staged file: where it is, where it goes, the sha256 of its bytes (taken while they
+/// are in memory, so the report's hashes need no read-back).
+struct Staged {
+    tmp: PathBuf,
+    dest: PathBuf,
+    sha256: String,
 }
 
 impl Staging {
@@ -31,26 +39,27 @@ impl Staging {
     pub fn write(&mut self, dest: &Path, bytes: &[u8]) -> Result<()> {
         let tmp = tmp_name(dest);
         std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-        self.files.push((tmp, dest.to_path_buf()));
+        self.files.push(Staged {
+            tmp,
+            dest: dest.to_path_buf(),
+            sha256: report::sha256_hex(bytes),
+        });
         Ok(())
     }
 
-    /// sha256 of every staged file, by destination file name.
-    pub fn hashes(&self) -> Result<std::collections::BTreeMap<String, String>> {
-        let mut out = std::collections::BTreeMap::new();
-        for (tmp, dest) in &self.files {
-            let b = std::fs::read(tmp).with_context(|| format!("cannot read {}", tmp.display()))?;
-            let name = dest
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            out.insert(name, report::sha256_hex(&b));
-        }
-        Ok(out)
+    /// sha256 of every file staged so far, by destination file name.
+    pub fn hashes(&self) -> std::collections::BTreeMap<String, String> {
+        self.files
+            .iter()
+            .map(|f| {
+                let name = f.dest.file_name().map(|n| n.to_string_lossy().into_owned());
+                (name.unwrap_or_default(), f.sha256.clone())
+            })
+            .collect()
     }
 
     pub fn commit(mut self) -> Result<()> {
-        for (tmp, dest) in &self.files {
+        for Staged { tmp, dest, .. } in &self.files {
             std::fs::rename(tmp, dest)
                 .with_context(|| format!("cannot move {} to {}", tmp.display(), dest.display()))?;
         }
@@ -68,8 +77,8 @@ impl Default for Staging {
 impl Drop for Staging {
     fn drop(&mut self) {
         if !self.committed {
-            for (tmp, _) in &self.files {
-                let _ = std::fs::remove_file(tmp);
+            for f in &self.files {
+                let _ = std::fs::remove_file(&f.tmp);
             }
         }
     }
