@@ -320,20 +320,35 @@ pub fn texel_samples_with(
     p: &Prepared,
     probe: &mut Occluders,
 ) -> (Samples, crate::validity::Dropped, f64) {
-    let mut samples = if p.trace_samples {
+    let mut samples = rasterize(p);
+    let t = Instant::now();
+    let dropped = drop_invalid(p, &mut samples, probe);
+    (samples, dropped, t.elapsed().as_secs_f64())
+}
+
+/// The level's texel samples (with their origins where `accuracy` traces them).
+fn rasterize(p: &Prepared) -> Samples {
+    if p.trace_samples {
         raster::rasterize_traced(&p.scene, &p.atlas, p.settings.samples)
     } else {
         raster::rasterize(&p.scene, &p.atlas, p.settings.samples)
-    };
-    let t = Instant::now();
+    }
+}
+
+/// Validity on `samples` with the probe BVH, whose box queries are then dropped.
+fn drop_invalid(
+    p: &Prepared,
+    samples: &mut Samples,
+    probe: &mut Occluders,
+) -> crate::validity::Dropped {
     let dropped = crate::validity::drop_invalid(
-        &mut samples,
+        samples,
         probe,
         1.0 / p.settings.texel_density,
         p.scene.extent(),
     );
     probe.drop_box_queries();
-    (samples, dropped, t.elapsed().as_secs_f64())
+    dropped
 }
 
 /// bvh → raster → bake → post, on the backend `choice` names (`auto` re-bakes on the CPU when
@@ -351,22 +366,28 @@ pub fn bake_prepared_on(
     cpu_fallback: bool,
     progress: bool,
 ) -> Result<Baked> {
-    let mut t = Instant::now();
     let needs_bvh = p.plan.variant.shadows;
-    let mut probe = probe_bvh(p);
-    let own = own_occluders(
-        &p.scene,
-        needs_bvh,
-        backend.layout(),
-        &probe,
-        p.settings.bvh_quality,
+    let layout = backend.layout();
+    // BVH and raster need only the scene and its atlas: they are built side by side (the BVH
+    // build's serial parts leave a core free). Each keeps its own time.
+    let ((mut probe, own, bvh_s), (mut samples, raster_s)) = rayon::join(
+        || {
+            let t = Instant::now();
+            let probe = probe_bvh(p);
+            let own = own_occluders(&p.scene, needs_bvh, layout, &probe, p.settings.bvh_quality);
+            (probe, own, t.elapsed().as_secs_f64())
+        },
+        || {
+            let t = Instant::now();
+            (rasterize(p), t.elapsed().as_secs_f64())
+        },
     );
-    p.timings.insert("bvh".into(), lap(&mut t));
-    let (samples, dropped, validity_s) = texel_samples_with(p, &mut probe);
+    p.timings.insert("bvh".into(), bvh_s);
+    let mut t = Instant::now();
+    let dropped = drop_invalid(p, &mut samples, &mut probe);
     let occluders = own.as_ref().unwrap_or(&probe);
-    let raster_s = lap(&mut t);
-    p.timings.insert("validity".into(), validity_s);
-    p.timings.insert("raster".into(), raster_s - validity_s);
+    p.timings.insert("validity".into(), lap(&mut t));
+    p.timings.insert("raster".into(), raster_s);
 
     let tiles = plan::light_tiles(&samples.samples, &p.plan.light_data, p.settings.cull_lights);
     p.timings
@@ -526,7 +547,10 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
     let mut pages = Vec::new();
     let mut outputs = Vec::new();
     let mut clamped = 0;
-    let exposure = output::png::auto_exposure(&baked.pages.iter().collect::<Vec<_>>());
+    // Only previews need an exposure (a sort of every covered texel's luminance).
+    let exposure = job
+        .png
+        .then(|| output::png::auto_exposure(&baked.pages.iter().collect::<Vec<_>>()));
     for (i, page) in baked.pages.iter().enumerate() {
         let file = format!("{stem}_lm{i}.exr");
         let (bytes, c) = output::exr::encode_page(page, p.settings.half_float)?;
@@ -539,7 +563,7 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
             texels_covered: page.rgba.iter().filter(|px| px[3] > 0.0).count() as u64,
         });
         outputs.push(file);
-        if job.png {
+        if let Some(exposure) = exposure {
             let f = format!("{stem}_lm{i}.png");
             st.write(&dir.join(&f), &output::png::encode_page(page, exposure)?)?;
             outputs.push(f);
