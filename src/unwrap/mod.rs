@@ -92,6 +92,9 @@ fn unwrap_grouped(
     // number of threads. Small levels, and levels whose texels fill only a few pages, are one
     // group, as before.
     let groups = groups_of(scene, &baked, opts, group_triangles, group_min_pages);
+    // Within an atlas xatlas computes and parameterises each chart group on a thread of its
+    // own; the groups share the cores.
+    xatlas_shim::set_threads(rayon::current_num_threads().div_ceil(groups.len()));
     let parts: Vec<Result<(Vec<InstanceUv>, u32, usize)>> = {
         use rayon::prelude::*;
         groups
