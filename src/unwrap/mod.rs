@@ -92,14 +92,14 @@ fn unwrap_grouped(
     // number of threads. Small levels, and levels whose texels fill only a few pages, are one
     // group, as before.
     let groups = groups_of(scene, &baked, opts, group_triangles, group_min_pages);
-    // Within an atlas xatlas computes and parameterises each chart group on a thread of its
-    // own; the groups share the cores.
-    xatlas_shim::set_threads(rayon::current_num_threads().div_ceil(groups.len()));
+    // Within an atlas xatlas computes and parameterises its chart groups on threads of its own;
+    // the atlases share the cores.
+    let threads = rayon::current_num_threads().div_ceil(groups.len());
     let parts: Vec<Result<(Vec<InstanceUv>, u32, usize)>> = {
         use rayon::prelude::*;
         groups
             .par_iter()
-            .map(|g| unwrap_group(scene, g, opts))
+            .map(|g| unwrap_group(scene, g, opts, threads))
             .collect()
     };
     let mut out = Vec::new();
@@ -182,12 +182,13 @@ fn groups_of(
     groups
 }
 
-/// One xatlas atlas over `group`'s instances: their unwraps, the pages used, and how many
-/// triangles xatlas could not place.
+/// One xatlas atlas over `group`'s instances, on `threads` threads: their unwraps, the pages
+/// used, and how many triangles xatlas could not place.
 fn unwrap_group(
     scene: &Scene,
     group: &[usize],
     opts: &UnwrapOptions,
+    threads: usize,
 ) -> Result<(Vec<InstanceUv>, u32, usize)> {
     let mut atlas = xatlas_rs::Xatlas::new();
     // Keep the per-mesh buffers alive until Generate has copied them.
@@ -260,6 +261,7 @@ fn unwrap_group(
     };
     // Stage times at -vv: which of xatlas's stages a slow unwrap spends its time in. (xatlas-rs
     // reports every stage as ComputeCharts; they come in Generate's order.)
+    xatlas_shim::set_threads(threads);
     let started = std::time::Instant::now();
     let mut stage = 0;
     atlas.generate(xatlas_rs::ChartOptions::default(), pack, |_, pct| {
@@ -445,6 +447,30 @@ mod unwrap_test {
                 .collect()
         };
         assert_eq!(flat(&again), flat(&split));
+    }
+
+    #[test]
+    fn xatlas_threads_do_not_change_the_atlas() {
+        let scene = arena();
+        let all: Vec<usize> = (0..scene.instances.len()).collect();
+        let flat = |threads| -> Vec<(u32, u32, u32, u32)> {
+            let (inst, _, _) = unwrap_group(&scene, &all, &opts(), threads).unwrap();
+            inst.iter()
+                .flat_map(|iu| {
+                    iu.vertices
+                        .iter()
+                        .map(|v| (v.xref, v.page, v.uv.x.to_bits(), v.uv.y.to_bits()))
+                })
+                .collect()
+        };
+        let one = flat(1);
+        assert!(!one.is_empty());
+        for threads in [2, 5] {
+            assert!(
+                one == flat(threads),
+                "{threads} xatlas threads changed the atlas"
+            );
+        }
     }
 
     #[test]

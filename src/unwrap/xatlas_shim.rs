@@ -24,8 +24,8 @@ pub fn silence() {
 }
 
 /// How many threads xatlas runs its independent jobs on (each chart group's charts, then their
-/// parameterisation) in every atlas from now on; results do not depend on it.
+/// parameterisation) in atlases generated on the calling thread from now on; results do not
+/// depend on it.
 pub fn set_threads(threads: usize) {
-    let threads = std::env::var("ZZ_XT").ok().and_then(|v| v.parse().ok()).unwrap_or(threads);
     unsafe { lumel_xatlas_set_threads(threads.clamp(1, u32::MAX as usize) as u32) }
 }
