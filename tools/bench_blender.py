@@ -9,16 +9,19 @@ given as it is to Blender), and bakes with Blender 3.4 Cycles into the same TEXC
 (tools/blender_bake.py) at SAMPLES samples (rounded up to a multiple of the light count: Cycles
 samples one light per sample). Error is the RMSE against the reference over the texels both
 cover, relative to the reference's mean. Times are whole processes (wall clock), measured in
-this one run; Blender's bake call is printed too.
+this one run: each lumel setting (cold and warm) and Blender run REPEAT times, interleaved
+round by round, and the median is reported; Blender's bake call is printed too.
 
     apt-get install blender python3-numpy; pip install OpenEXR numpy
-    python3 tools/bench_blender.py [--size 1024] [--samples 16] [--scenes room zdm2] [--json]
+    python3 tools/bench_blender.py [--size 1024] [--samples 16] [--scenes room zdm2]
+                                   [--repeat 3] [--json]
 """
 import argparse
 import json
 import math
 import os
 import shutil
+import statistics
 import struct
 import subprocess
 import sys
@@ -154,7 +157,7 @@ def rel_rmse(img, ref, mask):
     return float(np.sqrt(np.mean(diff ** 2)) / np.mean(ref[..., :3][mask]))
 
 
-def bench_scene(name, scene, lights_file, size, samples, work):
+def bench_scene(name, scene, lights_file, size, samples, work, repeat):
     extra = []
     if lights_file:
         rig = json.load(open(lights_file))
@@ -177,24 +180,6 @@ def bench_scene(name, scene, lights_file, size, samples, work):
     rows = [{"tool": "lumel", "setting": "reference (64 samples/texel)", "wall_s": ref_wall,
              "bake_s": ref_report["timings_s"].get("bake"), "rel_rmse": 0.0}]
 
-    lumel_rows = []
-    for s in (1, 4, 16):
-        out = os.path.join(work, f"{name}_lumel{s}")
-        rep_cold, cold = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], True)
-        rep_warm, warm = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], False)
-        if not rep_warm.get("unwrap_cached"):
-            sys.exit(f"{name}: the second bake did not reuse the unwrap cache")
-        img = read_pages(out, stem)
-        unwrap = f"{stem}.unwrap.bin"
-        if open(os.path.join(out, unwrap), "rb").read() != open(os.path.join(ref_dir, unwrap), "rb").read():
-            sys.exit(f"{name}: lumel's layout at {s} samples differs from the reference's")
-        row = {"tool": "lumel", "setting": f"{s} samples/texel", "wall_s": warm,
-               "wall_cold_s": cold, "bake_s": rep_warm["timings_s"].get("bake"),
-               "rel_rmse": rel_rmse(img, ref, covered & (img[..., 3] > 0)), "samples": s,
-               "timings_s": rep_warm["timings_s"]}
-        lumel_rows.append(row)
-        rows.append(row)
-
     cycles_samples = len(lights) * math.ceil(samples / len(lights))
     lights_json = os.path.join(work, f"{name}_blender_lights.json")
     json.dump(lights, open(lights_json, "w"))
@@ -209,20 +194,58 @@ def bench_scene(name, scene, lights_file, size, samples, work):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYENV", "VIRTUAL_ENV", "PYTHON"))}
     env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
                                   if ".pyenv" not in p and "venv" not in p)
-    stdout, bwall = run(["blender", "--background", "--factory-startup", "--python",
-                         os.path.join(ROOT, "tools", "blender_bake.py"), "--", level, lights_json,
-                         str(size), str(cycles_samples), npy, str(pages)], env=env)
-    line = next((l for l in stdout.splitlines() if l.startswith("LUMEL_BENCH ")), None)
-    if line is None:  # Blender exits 0 when its script fails
-        sys.exit(f"bench_blender: Blender's bake of {level} failed:\n{stdout[-3000:]}")
-    info = json.loads(line[len("LUMEL_BENCH "):])
+
+    def blender_run():
+        stdout, wall = run(["blender", "--background", "--factory-startup", "--python",
+                            os.path.join(ROOT, "tools", "blender_bake.py"), "--", level,
+                            lights_json, str(size), str(cycles_samples), npy, str(pages)], env=env)
+        line = next((l for l in stdout.splitlines() if l.startswith("LUMEL_BENCH ")), None)
+        if line is None:  # Blender exits 0 when its script fails
+            sys.exit(f"bench_blender: Blender's bake of {level} failed:\n{stdout[-3000:]}")
+        return json.loads(line[len("LUMEL_BENCH "):]), wall
+
+    # Round by round: each lumel setting cold then warm, then Blender, so a slow spell of this
+    # machine falls on every tool alike.
+    settings = (1, 4, 16)
+    walls = {(s, k): [] for s in settings for k in ("cold", "warm")}
+    bwalls, bbake = [], []
+    for _ in range(repeat):
+        for s in settings:
+            out = os.path.join(work, f"{name}_lumel{s}")
+            _, cold = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], True)
+            rep_warm, warm = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], False)
+            if not rep_warm.get("unwrap_cached"):
+                sys.exit(f"{name}: the second bake did not reuse the unwrap cache")
+            walls[(s, "cold")].append(cold)
+            walls[(s, "warm")].append((warm, rep_warm))
+        info, bwall = blender_run()
+        bwalls.append(bwall)
+        bbake.append(info["bake_s"])
+
+    lumel_rows = []
+    for s in settings:
+        out = os.path.join(work, f"{name}_lumel{s}")
+        cold = statistics.median(walls[(s, "cold")])
+        warm = statistics.median(w for w, _ in walls[(s, "warm")])
+        rep_warm = walls[(s, "warm")][-1][1]
+        img = read_pages(out, stem)
+        unwrap = f"{stem}.unwrap.bin"
+        if open(os.path.join(out, unwrap), "rb").read() != open(os.path.join(ref_dir, unwrap), "rb").read():
+            sys.exit(f"{name}: lumel's layout at {s} samples differs from the reference's")
+        row = {"tool": "lumel", "setting": f"{s} samples/texel", "wall_s": warm,
+               "wall_cold_s": cold, "bake_s": rep_warm["timings_s"].get("bake"),
+               "rel_rmse": rel_rmse(img, ref, covered & (img[..., 3] > 0)), "samples": s,
+               "timings_s": rep_warm["timings_s"]}
+        lumel_rows.append(row)
+        rows.append(row)
+
     # Blender's rows run bottom to top; its values are E/(683·π).
     img = np.concatenate([np.load(f"{npy}_{p}.npy")[::-1] for p in range(pages)])
     img *= np.float32(683.0 * math.pi)
     both = covered & (img[..., 3] > 0)
-    blender = {"tool": "Blender 3.4 Cycles", "setting": f"{cycles_samples} samples", "wall_s": bwall,
-               "bake_s": info["bake_s"], "rel_rmse": rel_rmse(img, ref, both),
-               "coverage": float(both.sum() / covered.sum())}
+    blender = {"tool": "Blender 3.4 Cycles", "setting": f"{cycles_samples} samples",
+               "wall_s": statistics.median(bwalls), "bake_s": statistics.median(bbake),
+               "rel_rmse": rel_rmse(img, ref, both), "coverage": float(both.sum() / covered.sum())}
     rows.append(blender)
     # The fastest lumel bake at no more error than Blender's, and the one at the same samples.
     ok = [r for r in lumel_rows if r["rel_rmse"] <= blender["rel_rmse"]]
@@ -230,7 +253,7 @@ def bench_scene(name, scene, lights_file, size, samples, work):
     same = next(r for r in lumel_rows if r["samples"] == 16)
     return {
         "level": name, "scene": scene, "texel_density": d, "page_size": size, "pages": pages,
-        "texels": int(covered.sum()), "lights": len(lights), "rows": rows,
+        "texels": int(covered.sum()), "lights": len(lights), "repeat": repeat, "rows": rows,
         "speedup_at_equal_or_lower_error": best and {
             "lumel": best["setting"], "warm": blender["wall_s"] / best["wall_s"],
             "cold": blender["wall_s"] / best["wall_cold_s"]},
@@ -244,6 +267,8 @@ def main():
     ap.add_argument("--size", type=int, default=1024)
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--scenes", nargs="+", default=["room", "zdm2"])
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs of each bake; medians are reported (default 3)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if shutil.which("blender") is None:
@@ -258,13 +283,15 @@ def main():
     with tempfile.TemporaryDirectory(prefix="lumel_blender_") as work:
         for name in args.scenes:
             scene, rig = levels[name]
-            results.append(bench_scene(name, scene, rig, args.size, args.samples, work))
+            results.append(bench_scene(name, scene, rig, args.size, args.samples, work,
+                                       max(1, args.repeat)))
     if args.json:
         print(json.dumps(results, indent=2))
         return
     for r in results:
         print(f"\n{r['level']}: {r['texels']} texels on {r['pages']} page(s) of {r['page_size']}² "
-              f"({r['texel_density']:.2f} texels/m), {r['lights']} point lights")
+              f"({r['texel_density']:.2f} texels/m), {r['lights']} point lights; "
+              f"median wall of {r['repeat']} runs each")
         print("| tool | setting | wall (s) | bake stage (s) | relative RMSE vs reference |")
         print("|---|---|---:|---:|---:|")
         for row in r["rows"]:
