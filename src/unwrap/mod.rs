@@ -259,9 +259,9 @@ fn unwrap_group(
         attempts: PACK_ATTEMPTS,
         block_align: false,
     };
+    xatlas_shim::set_threads(threads);
     // Stage times at -vv: which of xatlas's stages a slow unwrap spends its time in. (xatlas-rs
     // reports every stage as ComputeCharts; they come in Generate's order.)
-    xatlas_shim::set_threads(threads);
     let started = std::time::Instant::now();
     let mut stage = 0;
     atlas.generate(xatlas_rs::ChartOptions::default(), pack, |_, pct| {
