@@ -86,9 +86,9 @@ fn unwrap_grouped(
     }
     xatlas_shim::silence();
     // Big levels unwrap in groups of whole instances, one xatlas atlas per group on its own
-    // thread (xatlas itself runs single-threaded: third_party/xatlas-rs/PATCHES.md; its time
-    // is linear in triangles, so this is the cores' speed-up); each group's pages follow the
-    // previous group's. Groups depend only on the level, so the layout is the same on any
+    // thread (within an atlas xatlas runs only its chart groups side by side, and its serial
+    // stages — mesh setup, packing — not: third_party/xatlas-rs/PATCHES.md); each group's pages
+    // follow the previous group's. Groups depend only on the level, so the layout is the same on any
     // number of threads. Small levels, and levels whose texels fill only a few pages, are one
     // group, as before.
     let groups = groups_of(scene, &baked, opts, group_triangles, group_min_pages);
