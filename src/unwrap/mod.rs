@@ -233,6 +233,7 @@ fn unwrap_group(
         used_vertices.push(used);
         keep.push((pos, nrm, idx));
     }
+    let adding = std::time::Instant::now();
     for (pos, nrm, idx) in &keep {
         let decl = xatlas_rs::MeshDecl {
             vertex_count: (pos.len() / 3) as u32,
@@ -247,6 +248,12 @@ fn unwrap_group(
         };
         atlas.add_mesh(&decl);
     }
+    // xatlas prepares each mesh (welding, face groups) as it is added, one after another.
+    log::debug!(
+        "xatlas ({} instances): meshes added in {:.2} s",
+        group.len(),
+        adding.elapsed().as_secs_f64()
+    );
     let pack = xatlas_rs::PackOptions {
         texels_per_unit: 1.0,
         resolution: opts.page_size,
