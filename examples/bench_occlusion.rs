@@ -112,7 +112,7 @@ fn main() -> Result<()> {
         progress: false,
     };
     let p = pipeline::prepare(&job)?;
-    let (samples, _, _) = pipeline::texel_samples(&p);
+    let (samples, _) = pipeline::texel_samples(&p);
     let s = &samples.samples;
     if s.is_empty() {
         bail!("{}: no texel samples", a.scene.display());

@@ -19,7 +19,7 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         progress: false,
     };
     let p = pipeline::prepare(&job)?;
-    let (samples, dropped, _) = pipeline::texel_samples(&p);
+    let (samples, dropped) = pipeline::texel_samples(&p);
     let tiles =
         crate::plan::light_tiles(&samples.samples, &p.plan.light_data, p.settings.cull_lights);
     // Expected work: every (sample, light) pair in the tile lists, minus none (range culling in

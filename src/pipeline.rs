@@ -259,13 +259,12 @@ pub struct Baked {
 }
 
 /// Texel samples with those inside closed geometry dropped (raster, then validity) — what
-/// the bake evaluates, and what `lumel inspect` counts.
-pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped, f64) {
-    let t = Instant::now();
-    let mut probe = probe_bvh(p);
-    let built = t.elapsed().as_secs_f64();
-    let (s, d, v) = texel_samples_with(p, &mut probe);
-    (s, d, v + built)
+/// the bake evaluates, and what `lumel inspect` counts. The probe BVH is built while raster
+/// runs, as in the bake.
+pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped) {
+    let (mut probe, mut samples) = rayon::join(|| probe_bvh(p), || rasterize(p));
+    let dropped = drop_invalid(p, &mut samples, &mut probe);
+    (samples, dropped)
 }
 
 /// The BVH validity probes: every triangle, not only shadow casters, as a CPU layout at the
@@ -312,18 +311,6 @@ fn own_occluders(
         layout,
         quality,
     ))
-}
-
-/// [`texel_samples`] with the probe BVH given (its box queries are dropped once used); the
-/// time returned is validity's.
-pub fn texel_samples_with(
-    p: &Prepared,
-    probe: &mut Occluders,
-) -> (Samples, crate::validity::Dropped, f64) {
-    let mut samples = rasterize(p);
-    let t = Instant::now();
-    let dropped = drop_invalid(p, &mut samples, probe);
-    (samples, dropped, t.elapsed().as_secs_f64())
 }
 
 /// The level's texel samples (with their origins where `accuracy` traces them).

@@ -86,14 +86,12 @@ fn unwrap_grouped(
     }
     xatlas_shim::silence();
     // Big levels unwrap in groups of whole instances, one xatlas atlas per group on its own
-    // thread (within an atlas xatlas runs only its chart groups side by side, and its serial
-    // stages — mesh setup, packing — not: third_party/xatlas-rs/PATCHES.md); each group's pages
-    // follow the previous group's. Groups depend only on the level, so the layout is the same on any
-    // number of threads. Small levels, and levels whose texels fill only a few pages, are one
-    // group, as before.
+    // thread; each group's pages follow the previous group's. Groups depend only on the level,
+    // so the layout is the same on any number of threads. Small levels, and levels whose texels
+    // fill only a few pages, are one group, as before. Within an atlas xatlas charts and
+    // parameterises its chart groups on threads of its own (its mesh setup and packing stay
+    // serial: third_party/xatlas-rs/PATCHES.md); the atlases share the cores.
     let groups = groups_of(scene, &baked, opts, group_triangles, group_min_pages);
-    // Within an atlas xatlas computes and parameterises its chart groups on threads of its own;
-    // the atlases share the cores.
     let threads = rayon::current_num_threads().div_ceil(groups.len());
     let parts: Vec<Result<(Vec<InstanceUv>, u32, usize)>> = {
         use rayon::prelude::*;
