@@ -4,7 +4,8 @@
 //! order), offset off the surface, towards each of the first `--lights` point lights of its
 //! rig. Writes `mesh.bin` (the occluder triangles, 9 × f32 LE each, scene units), `rays.bin`
 //! (origin, direction, tmax: 7 × f32 LE each) and `lumel.bin` (1 byte per ray: occluded), then
-//! traces them on 1 thread and on every thread and prints the rates as JSON.
+//! traces them on 1 thread and on every thread — with the bake's 4-wide BVH, and, for a ratio
+//! in the same run, with obvhs's CWBVH (the layout before it) — and prints the rates as JSON.
 //! `tools/bench_embree.py` runs this, traces the same files with Embree and prints the ratio.
 //!
 //!     cargo run --release --example bench_occlusion -- SCENE --lights RIG.json -o DIR
@@ -162,8 +163,12 @@ fn main() -> Result<()> {
     let tris = lumel::plan::occluder_triangles(&p.scene);
     let t = Instant::now();
     let quality = a.bvh.unwrap_or(p.settings.bvh_quality);
-    let occ = Occluders::build(&tris, Layout::CwBvh, quality);
+    let occ = Occluders::build(&tris, Layout::Wide, quality);
     let build_s = t.elapsed().as_secs_f64();
+    // obvhs's own CWBVH, traced the same way: the old layout, for a ratio measured in this run.
+    let t = Instant::now();
+    let cw = Occluders::build(&tris, Layout::CwBvh, quality);
+    let cw_build_s = t.elapsed().as_secs_f64();
 
     let mut rates = Vec::new();
     let threads = rayon::current_num_threads();
@@ -186,6 +191,18 @@ fn main() -> Result<()> {
                 "mrays_per_s": rays.len() as f64 / best / 1e6
             }));
         }
+        let mut best = f64::INFINITY;
+        let mut differ = 0;
+        for _ in 0..a.repeat {
+            let t = Instant::now();
+            let h = pool.install(|| trace(&cw, &rays, 0));
+            best = best.min(t.elapsed().as_secs_f64());
+            differ = h.iter().zip(&hits).filter(|(a, b)| a != b).count();
+        }
+        rates.push(serde_json::json!({
+            "threads": n, "mode": "cwbvh_traversal", "seconds": best,
+            "mrays_per_s": rays.len() as f64 / best / 1e6, "rays_differing": differ
+        }));
     }
     let occluded = hits.iter().filter(|&&h| h != 0).count();
     std::fs::write(
@@ -203,8 +220,9 @@ fn main() -> Result<()> {
         "rays": rays.len(),
         "point_lights": point.len(),
         "occluded_fraction": occluded as f64 / rays.len() as f64,
-        "bvh": format!("obvhs CWBVH, {quality:?}"),
+        "bvh": format!("lumel 4-wide, from obvhs PLOC {quality:?}"),
         "bvh_build_s": build_s,
+        "cwbvh_build_s": cw_build_s,
         "lumel": rates,
         "files": a.out.display().to_string(),
     });

@@ -278,7 +278,8 @@ pub fn probe_bvh(p: &Prepared) -> Occluders {
 
 /// The CPU BVH layout for this bake, from about how many rays it traces (each sample's
 /// validity probes and a shadow ray per light; samples from the lightmapped area) per triangle:
-/// a level with more triangles than its lightmap has texels skips the CWBVH conversion.
+/// a level with several times more triangles than its lightmap has samples skips the 4-wide
+/// collapse.
 pub fn cpu_layout(p: &Prepared) -> crate::bvh::Layout {
     let d = p.settings.texel_density as f64;
     let samples = p.scene.baked_area(p.settings.texel_density) * d * d * p.settings.samples as f64;

@@ -473,7 +473,7 @@ mod validity_test {
         let (tris, samples, groups) = cluttered_floor();
         let all = Occluders::build_with_box_queries(
             &tris,
-            crate::bvh::Layout::CwBvh,
+            crate::bvh::Layout::Wide,
             crate::bvh::BuildQuality::Medium,
         );
         let (reach, scale) = (0.1, 3.0);
@@ -621,7 +621,7 @@ mod validity_test {
         let (tris, samples, _) = cluttered_floor();
         let all = Occluders::build_with_box_queries(
             &tris,
-            crate::bvh::Layout::CwBvh,
+            crate::bvh::Layout::Wide,
             crate::bvh::BuildQuality::Medium,
         );
         // One group for the whole floor: more than NEAR_LIMIT triangles near it.
@@ -631,7 +631,7 @@ mod validity_test {
         // Without box queries there are no neighbourhoods at all.
         let plain = Occluders::build(
             &tris,
-            crate::bvh::Layout::CwBvh,
+            crate::bvh::Layout::Wide,
             crate::bvh::BuildQuality::Medium,
         );
         assert!(Neighbourhoods::gather(&samples, &one, &plain, 0.1, 3.0).is_none());

@@ -232,11 +232,10 @@ fn box_on_floor_umbra_is_exact_geometry() {
     }
 }
 
-/// The same box on the floor, both finely tessellated (5,600 triangles for ≈ 3,000 texels):
-/// too few rays per triangle for the CWBVH to pay, so validity and shadows run on the binary
-/// tree — with the same exact umbra.
+/// The same box on the floor, both finely tessellated (5,600 triangles for ≈ 3,000 texels: more
+/// triangles than texels, many in each leaf's box) — with the same exact umbra.
 #[test]
-fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
+fn finely_tessellated_box_on_floor_stays_exact() {
     let d = tmpdir("box_fine");
     let mut s = SceneBuilder::default();
     s.add(subdivide(floor(3.0, 0.0), 20));
@@ -249,7 +248,6 @@ fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
     let j = job(&path, &d);
     let p = lumel::pipeline::prepare(&j).unwrap();
     assert_eq!(p.scene.triangle_count(), 2 * 400 + 12 * 400);
-    assert_eq!(lumel::pipeline::cpu_layout(&p), lumel::bvh::Layout::Binary);
     for r in bake_each(&j) {
         let (mut dark, mut lit, mut wrong, mut under, mut deep) = (0, 0, 0, 0, 0);
         for (t, v) in r.texels.iter().zip(&r.values) {

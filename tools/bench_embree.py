@@ -98,6 +98,7 @@ def main():
         rows.append({"threads": e["threads"],
                      "lumel_traversal_mrays_per_s": mine["traversal"],
                      "lumel_shadow_cache_mrays_per_s": mine["shadow_cache"],
+                     "obvhs_cwbvh_mrays_per_s": mine["cwbvh_traversal"],
                      "embree_mrays_per_s": e["mrays_per_s"],
                      "ratio_traversal": mine["traversal"] / e["mrays_per_s"],
                      "ratio_shadow_cache": mine["shadow_cache"] / e["mrays_per_s"]})
@@ -119,13 +120,14 @@ def main():
         print(f"agreement lumel/Embree: {100 * agree:.3f}% of rays "
               f"({int(np.sum(ours != theirs))} of {len(rays)} differ)")
         print("| threads | Embree 4 | lumel, traversal only | lumel, with shadow cache (the bake's path) "
-              "| traversal / Embree | shadow cache / Embree |")
-        print("|---:|---:|---:|---:|---:|---:|")
+              "| traversal / Embree | shadow cache / Embree | obvhs CWBVH traversal (before) |")
+        print("|---:|---:|---:|---:|---:|---:|---:|")
         for r in rows:
             print(f"| {r['threads']} | {r['embree_mrays_per_s']:.2f} M/s "
                   f"| {r['lumel_traversal_mrays_per_s']:.2f} M/s "
                   f"| {r['lumel_shadow_cache_mrays_per_s']:.2f} M/s "
-                  f"| {r['ratio_traversal']:.2f} | {r['ratio_shadow_cache']:.2f} |")
+                  f"| {r['ratio_traversal']:.2f} | {r['ratio_shadow_cache']:.2f} "
+                  f"| {r['obvhs_cwbvh_mrays_per_s']:.2f} M/s |")
     if agree <= 0.999:
         sys.exit(f"bench_embree: lumel and Embree agree on only {100 * agree:.3f}% of rays")
 

@@ -1,5 +1,5 @@
-//! The reference backend: every sample on a rayon worker, occlusion through obvhs's CWBVH with
-//! the watertight test. `shaders/bake.wgsl` is this file's `shade_sample` in WGSL — except the
+//! The reference backend: every sample on a rayon worker, occlusion through the 4-wide BVH
+//! (`bvh::wide`) with the watertight test. `shaders/bake.wgsl` is this file's `shade_sample` in WGSL — except the
 //! shadow cache (`Occluders::occluded_cached`, one slot per light per run of neighbouring
 //! samples), which changes which triangle answers a query, never the answer, and so has no twin
 //! in the shader (one GPU thread shades one sample).
@@ -26,7 +26,8 @@ impl Backend for CpuBackend {
     }
 
     fn layout(&self) -> Layout {
-        Layout::CwBvh
+        // A CPU layout; the bake uses the probe BVH's (`pipeline::cpu_layout`).
+        Layout::Wide
     }
 
     fn bake(

@@ -1,13 +1,17 @@
 //! Occlusion queries: an obvhs BVH over every triangle that casts shadows.
 //!
-//! The CPU backend traverses obvhs's CWBVH (compressed 8-wide, the faster of the two on the CPU:
-//! STACK.md); the GPU backend uploads a BVH2 as-is (`Bvh2Node` is 48 bytes, `repr(C)`) and walks it
+//! obvhs builds every tree (PLOC, reinsertion). The CPU backend and the validity probes traverse
+//! it collapsed into a 4-wide tree of plain f32 boxes ([`wide`]: measured faster than obvhs's
+//! CWBVH, which STACK.md found the faster of obvhs's two CPU layouts) — or, where a bake traces
+//! too few rays per triangle to repay the collapse, the binary tree as built ([`cpu_layout`]);
+//! the GPU backend uploads a BVH2 as-is (`Bvh2Node` is 48 bytes, `repr(C)`) and walks it
 //! with a stack in WGSL. Either way the triangles are stored in the BVH's own primitive order, so
 //! a leaf's primitive range indexes the triangle array directly, and every leaf test is the
 //! watertight test of [`triangle`].
 
 pub mod offset;
 pub mod triangle;
+pub mod wide;
 
 use glam::{Vec3, Vec3A};
 use obvhs::{
@@ -23,28 +27,32 @@ pub use triangle::WatertightRay;
 /// Which node layout to build.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Layout {
-    /// Compressed wide BVH8, for CPU traversal.
+    /// 4-wide BVH collapsed from PLOC's binary tree ([`wide`]): the CPU backend's and the
+    /// validity probes' layout where a bake traces enough rays per triangle ([`cpu_layout`]).
+    Wide,
+    /// obvhs's compressed wide BVH8. Not used by bakes since the 4-wide tree: kept as the
+    /// reference the benchmarks and tests compare with.
     CwBvh,
-    /// Binary BVH straight from PLOC and reinsertion (one triangle per leaf), for CPU
-    /// traversal where a bake traces too few rays per triangle to repay the CWBVH's
-    /// conversion ([`cpu_layout`]).
+    /// Binary BVH straight from PLOC and reinsertion (one triangle per leaf), traversed by
+    /// obvhs: for bakes that trace too few rays per triangle to repay the collapse.
     Binary,
     /// Binary BVH with small leaves, uploaded to the GPU.
     Bvh2,
 }
 
-/// Rays per triangle from which the CWBVH pays for itself on the CPU. Measured on this
-/// project's 2-core machines: collapsing PLOC's binary tree into the CWBVH takes ≈ 0.34 µs of
-/// wall time per triangle (0.21 s at 622k; single-threaded in obvhs) and saves ≈ 21 ns of wall
-/// time per ray on two threads (zdm2: 3.8 M shadow rays 0.08 s slower on the binary tree).
-/// Fixed, not scaled by the thread count: the layout decides ties between triangles at one
-/// distance, and output must not depend on the machine.
-pub const CWBVH_RAYS_PER_TRIANGLE: f64 = 16.0;
+/// Rays per triangle from which the 4-wide tree pays for its collapse on the CPU. Measured on
+/// this project's 2-core machine: collapsing PLOC's binary tree takes ≈ 0.1 µs of wall time per
+/// triangle (60 ms at 622k; single-threaded) and saves ≈ 22 ns of wall time per ray on two
+/// threads against obvhs's traversal of the binary tree (the room subdivided to 622k
+/// triangles: validity and shading 0.02 s faster for ≈ 0.9 M rays). Fixed, not scaled by the
+/// thread count: the layout decides ties between triangles at one distance, and output must not
+/// depend on the machine.
+pub const WIDE_RAYS_PER_TRIANGLE: f64 = 4.0;
 
 /// The CPU layout for a bake that traces about `rays` rays through `triangles` triangles.
 pub fn cpu_layout(rays: f64, triangles: usize) -> Layout {
-    if rays >= CWBVH_RAYS_PER_TRIANGLE * triangles as f64 {
-        Layout::CwBvh
+    if rays >= WIDE_RAYS_PER_TRIANGLE * triangles as f64 {
+        Layout::Wide
     } else {
         Layout::Binary
     }
@@ -75,6 +83,7 @@ enum Tree {
     Empty,
     Cw(CwBvh),
     Binary(Bvh2),
+    Wide(wide::Wide),
 }
 
 /// The occluders of one bake.
@@ -108,7 +117,7 @@ pub struct Reach {
 }
 
 /// Box queries (validity's neighbourhoods) run on a binary BVH: the tree itself for
-/// [`Layout::Binary`], the one a CWBVH was collapsed from (kept) for [`Layout::CwBvh`].
+/// [`Layout::Binary`], the one a 4-wide tree or a CWBVH was collapsed from (kept) otherwise.
 struct BoxIndex {
     kept: Option<Bvh2>,
     /// For each of the binary BVH's primitive slots, the triangle's index in
@@ -137,9 +146,9 @@ impl Occluders {
         Self::build_with(tris, layout, quality, false)
     }
 
-    /// A CPU layout (CWBVH or binary) that also answers box queries
-    /// ([`triangles_in_box`](Self::triangles_in_box)): a CWBVH keeps the binary BVH it is
-    /// collapsed from (about 64 bytes per triangle more) until
+    /// A CPU layout that also answers box queries
+    /// ([`triangles_in_box`](Self::triangles_in_box)): a 4-wide tree or CWBVH keeps the binary
+    /// BVH it is collapsed from (about 64 bytes per triangle more) until
     /// [`drop_box_queries`](Self::drop_box_queries).
     pub fn build_with_box_queries(
         tris: &[[Vec3; 3]],
@@ -197,7 +206,21 @@ impl Occluders {
             params.max_prims_per_leaf = params.max_prims_per_leaf.min(4);
         }
         let mut kept = None;
+        let mut wide_slots = None;
         let (tree, order) = match layout {
+            Layout::Wide => {
+                let b = ploc_bvh2(&input, params);
+                let (w, slots) = wide::Wide::collapse(&b);
+                let order = slots
+                    .iter()
+                    .map(|&s| b.primitive_indices[s as usize])
+                    .collect();
+                if box_queries {
+                    kept = Some(b);
+                    wide_slots = Some(slots);
+                }
+                (Tree::Wide(w), order)
+            }
             Layout::CwBvh => {
                 let bvh2 = ploc_bvh2(&input, params);
                 let b = obvhs::cwbvh::bvh2_to_cwbvh::bvh2_to_cwbvh(
@@ -244,6 +267,17 @@ impl Occluders {
                     .iter()
                     .map(|&i| tri_of[i as usize])
                     .collect();
+                Some(BoxIndex {
+                    kept: Some(bvh),
+                    slot_to_tri,
+                })
+            }
+            (Tree::Wide(_), Some(bvh)) => {
+                let slots = wide_slots.unwrap_or_default();
+                let mut slot_to_tri = vec![0u32; slots.len()];
+                for (k, &s) in slots.iter().enumerate() {
+                    slot_to_tri[s as usize] = k as u32;
+                }
                 Some(BoxIndex {
                     kept: Some(bvh),
                     slot_to_tri,
@@ -320,6 +354,10 @@ impl Occluders {
             Tree::Empty => false,
             Tree::Cw(b) => !b.ray_traverse_miss(ray, test),
             Tree::Binary(b) => !b.ray_traverse_miss(ray, test),
+            Tree::Wide(w) => {
+                let mut test = test;
+                w.occluded(ray.origin, ray.direction, tmax, |i| test(&ray, i) < tmax)
+            }
         };
         *cache = blocker;
         hit
@@ -601,9 +639,17 @@ impl Occluders {
             let t = &tris[i];
             wr.intersect(t[0], t[1], t[2])
         };
+        if let Tree::Wide(w) = &self.tree {
+            return w
+                .closest(ray.origin, ray.direction, bound, |i| {
+                    let t = &tris[i];
+                    wr.intersect(t[0], t[1], t[2])
+                })
+                .map(|(t, i)| (t, i as usize));
+        }
         let mut hit = obvhs::ray::RayHit::none();
         let found = match &self.tree {
-            Tree::Empty => false,
+            Tree::Empty | Tree::Wide(_) => false,
             Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
             Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
         };
@@ -653,7 +699,7 @@ mod bvh_test {
     fn both_layouts_agree_with_brute_force() {
         let mut tris = quad(1.0, 0.5);
         tris.extend(quad(2.0, 0.25));
-        for layout in [Layout::CwBvh, Layout::Bvh2] {
+        for layout in [Layout::Wide, Layout::CwBvh, Layout::Binary, Layout::Bvh2] {
             let occ = Occluders::build(&tris, layout, BuildQuality::Medium);
             for i in 0..400 {
                 // Off the quads' edges: a ray through an edge counts as a hit (conservative).
@@ -680,25 +726,27 @@ mod bvh_test {
                 tris.extend(quad_at(Vec3::new(x, y, z), 0.04, 0.0));
             }
         }
-        let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
-        let mut cache = NO_OCCLUDER;
-        let (mut hits, mut misses) = (0, 0);
-        for k in 0..20_000 {
-            let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
-            let target = Vec3::new(r() * 2.0 - 1.0, 2.0, r() * 2.0 - 1.0);
-            let (dir, t) = ((target - o).normalize(), (target - o).length());
-            if k % 97 == 0 {
-                cache = (r() * tris.len() as f32) as u32; // an arbitrary entry
+        for layout in [Layout::Wide, Layout::CwBvh] {
+            let occ = Occluders::build(&tris, layout, BuildQuality::Medium);
+            let mut cache = NO_OCCLUDER;
+            let (mut hits, mut misses) = (0, 0);
+            for k in 0..20_000 {
+                let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
+                let target = Vec3::new(r() * 2.0 - 1.0, 2.0, r() * 2.0 - 1.0);
+                let (dir, t) = ((target - o).normalize(), (target - o).length());
+                if k % 97 == 0 {
+                    cache = (r() * tris.len() as f32) as u32; // an arbitrary entry
+                }
+                let plain = occ.occluded(o, dir, t);
+                assert_eq!(occ.occluded_cached(o, dir, t, &mut cache), plain, "ray {k}");
+                if plain {
+                    hits += 1;
+                } else {
+                    misses += 1;
+                }
             }
-            let plain = occ.occluded(o, dir, t);
-            assert_eq!(occ.occluded_cached(o, dir, t, &mut cache), plain, "ray {k}");
-            if plain {
-                hits += 1;
-            } else {
-                misses += 1;
-            }
+            assert!(hits > 1000 && misses > 1000, "{hits} hits, {misses} misses");
         }
-        assert!(hits > 1000 && misses > 1000, "{hits} hits, {misses} misses");
     }
 
     #[test]
@@ -707,41 +755,46 @@ mod bvh_test {
         // return the same nearest distance as the plain one, whatever the cache holds.
         let mut r = crate::lights::unit_stream(5);
         let tris = stacked_quads(300, &mut r);
-        let occ = Occluders::build(&tris, Layout::CwBvh, BuildQuality::Medium);
-        let mut cache = NO_OCCLUDER;
-        let mut hits = 0;
-        for k in 0..20_000 {
-            let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
-            let dir = Vec3::new(r() - 0.5, 2.0, r() - 0.5).normalize();
-            if k % 89 == 0 {
-                cache = (r() * occ.tris.len() as f32) as u32;
+        for layout in [Layout::Wide, Layout::CwBvh] {
+            let occ = Occluders::build(&tris, layout, BuildQuality::Medium);
+            let mut cache = NO_OCCLUDER;
+            let mut hits = 0;
+            for k in 0..20_000 {
+                let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
+                let dir = Vec3::new(r() - 0.5, 2.0, r() - 0.5).normalize();
+                if k % 89 == 0 {
+                    cache = (r() * occ.tris.len() as f32) as u32;
+                }
+                let plain = occ.closest(o, dir, 3.0);
+                let cached = occ.closest_cached(o, dir, 3.0, &mut cache);
+                assert_eq!(
+                    plain.map(|p| p.0.to_bits()),
+                    cached.map(|c| c.0.to_bits()),
+                    "ray {k}"
+                );
+                if let Some((_, i)) = cached {
+                    assert_eq!(cache, i as u32);
+                    hits += 1;
+                }
             }
-            let plain = occ.closest(o, dir, 3.0);
-            let cached = occ.closest_cached(o, dir, 3.0, &mut cache);
-            assert_eq!(
-                plain.map(|p| p.0.to_bits()),
-                cached.map(|c| c.0.to_bits()),
-                "ray {k}"
-            );
-            if let Some((_, i)) = cached {
-                assert_eq!(cache, i as u32);
-                hits += 1;
-            }
+            assert!(hits > 5_000, "{hits} hits");
         }
-        assert!(hits > 5_000, "{hits} hits");
     }
 
     #[test]
     fn empty_scene_never_occludes() {
-        let occ = Occluders::build(&[], Layout::CwBvh, BuildQuality::Medium);
-        assert!(!occ.occluded(Vec3::ZERO, Vec3::Y, 1.0));
+        for layout in [Layout::Wide, Layout::CwBvh, Layout::Binary] {
+            let occ = Occluders::build(&[], layout, BuildQuality::Medium);
+            assert!(!occ.occluded(Vec3::ZERO, Vec3::Y, 1.0));
+            assert!(occ.closest(Vec3::ZERO, Vec3::Y, 1.0).is_none());
+        }
     }
 
     #[test]
     fn box_queries_find_every_triangle_whose_box_meets() {
         let mut r = crate::lights::unit_stream(3);
         let tris = soup(2000, 10.0, 0.4, &mut r);
-        let occ = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
+        let occ = Occluders::build_with_box_queries(&tris, Layout::Wide, BuildQuality::Medium);
         assert!(occ.has_box_queries());
         let mut out = Vec::new();
         for _ in 0..300 {
@@ -852,7 +905,7 @@ mod bvh_test {
     fn the_search_among_every_triangle_is_the_closest_hit() {
         let mut r = crate::lights::unit_stream(8);
         let tris = stacked_quads(200, &mut r);
-        let occ = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
+        let occ = Occluders::build_with_box_queries(&tris, Layout::Wide, BuildQuality::Medium);
         let every: Vec<u32> = (0..occ.tris.len() as u32).collect();
         let mut reach = Vec::new();
         let mut hits = 0;
@@ -873,27 +926,37 @@ mod bvh_test {
     }
 
     #[test]
-    fn the_binary_tree_answers_like_the_cwbvh() {
+    fn every_cpu_layout_answers_alike() {
         let mut r = crate::lights::unit_stream(13);
         let tris = soup(3000, 4.0, 0.5, &mut r);
-        let cw = Occluders::build_with_box_queries(&tris, Layout::CwBvh, BuildQuality::Medium);
-        let bin = Occluders::build_with_box_queries(&tris, Layout::Binary, BuildQuality::Medium);
-        assert_eq!((cw.layout(), bin.layout()), (Layout::CwBvh, Layout::Binary));
-        assert!(bin.bvh2().is_none(), "only the GPU layout is uploaded");
-        let (mut hits, mut a, mut b) = (0, Vec::new(), Vec::new());
+        let [wide, cw, bin] = [Layout::Wide, Layout::CwBvh, Layout::Binary]
+            .map(|l| Occluders::build_with_box_queries(&tris, l, BuildQuality::Medium));
+        assert_eq!(
+            [wide.layout(), cw.layout(), bin.layout()],
+            [Layout::Wide, Layout::CwBvh, Layout::Binary]
+        );
+        assert!(
+            wide.bvh2().is_none() && bin.bvh2().is_none(),
+            "only the GPU layout is uploaded"
+        );
+        let mut hits = 0;
+        let mut found = [Vec::new(), Vec::new(), Vec::new()];
         for _ in 0..5000 {
             let o = Vec3::new(r(), r(), r()) * 4.0;
             let dir = (Vec3::new(r(), r(), r()) - 0.5).normalize();
             let t = r() * 3.0;
-            assert_eq!(cw.occluded(o, dir, t), bin.occluded(o, dir, t));
-            let (x, y) = (cw.closest(o, dir, t), bin.closest(o, dir, t));
-            assert_eq!(x.map(|h| h.0.to_bits()), y.map(|h| h.0.to_bits()));
-            hits += x.is_some() as u32;
+            let blocked = wide.occluded(o, dir, t);
+            let nearest = wide.closest(o, dir, t).map(|h| h.0.to_bits());
+            for other in [&cw, &bin] {
+                assert_eq!(other.occluded(o, dir, t), blocked);
+                assert_eq!(other.closest(o, dir, t).map(|h| h.0.to_bits()), nearest);
+            }
+            hits += nearest.is_some() as u32;
+            // Box queries name the same triangles (each layout numbers them its own way).
             let hi = o + Vec3::new(r(), r(), r()) * 0.5;
-            assert!(cw.triangles_in_box(o, hi, usize::MAX, &mut a));
-            assert!(bin.triangles_in_box(o, hi, usize::MAX, &mut b));
-            let geometry = |occ: &Occluders, ids: &[u32]| {
-                let mut g: Vec<[u32; 9]> = ids
+            let geometry = |occ: &Occluders, out: &mut Vec<u32>| {
+                assert!(occ.triangles_in_box(o, hi, usize::MAX, out));
+                let mut g: Vec<[u32; 9]> = out
                     .iter()
                     .map(|&i| {
                         let t = occ.tris[i as usize];
@@ -903,16 +966,19 @@ mod bvh_test {
                 g.sort_unstable();
                 g
             };
-            assert_eq!(geometry(&cw, &a), geometry(&bin, &b));
+            let [a, b, c] = &mut found;
+            let g = geometry(&wide, a);
+            assert_eq!(geometry(&cw, b), g);
+            assert_eq!(geometry(&bin, c), g);
         }
         assert!(hits > 1000, "{hits}");
     }
 
     #[test]
-    fn the_cwbvh_is_built_where_rays_repay_it() {
-        assert_eq!(cpu_layout(16.0 * 1000.0, 1000), Layout::CwBvh);
-        assert_eq!(cpu_layout(16.0 * 1000.0 - 1.0, 1000), Layout::Binary);
-        assert_eq!(cpu_layout(0.0, 0), Layout::CwBvh);
+    fn the_wide_tree_is_built_where_rays_repay_it() {
+        assert_eq!(cpu_layout(4.0 * 1000.0, 1000), Layout::Wide);
+        assert_eq!(cpu_layout(4.0 * 1000.0 - 1.0, 1000), Layout::Binary);
+        assert_eq!(cpu_layout(0.0, 0), Layout::Wide);
     }
 
     #[test]
@@ -927,7 +993,7 @@ mod bvh_test {
             }
         }
         let mut r = crate::lights::unit_stream(17);
-        for layout in [Layout::CwBvh, Layout::Binary] {
+        for layout in [Layout::Wide, Layout::CwBvh, Layout::Binary] {
             let occ = Occluders::build(&tris, layout, BuildQuality::Medium);
             for k in 0..2000 {
                 let o = Vec3::new(r() * 3.6 - 1.8, 0.0, r() * 3.6 - 1.8);

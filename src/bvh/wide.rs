@@ -1,0 +1,526 @@
+//! A 4-wide BVH for CPU traversal: obvhs's binary tree (PLOC and reinsertion) collapsed so that
+//! each node holds its four children's boxes side by side, and a ray tests all four in one pass
+//! of SIMD arithmetic (Dammertz et al., "Shallow Bounding Volume Hierarchies for Fast SIMD Ray
+//! Tracing of Incoherent Rays", EGSR 2008; Wald et al., "Getting Rid of Packets", RT 2008).
+//!
+//! The collapse is one pass over the binary tree (after counting each subtree's triangles):
+//! each node takes its two children, then opens
+//! the inner child of largest surface area until it has four; a subtree of at most
+//! [`LEAF_MAX`] triangles becomes one leaf. Triangles are renumbered in the order the leaves are
+//! made, so a leaf is a contiguous run. Boxes stay plain f32, so the test needs no
+//! dequantisation. The slab test is Ize's robust one ("Robust BVH Ray Traversal", JCGT 2013):
+//! exit distances are widened by 1 + 2γ₃ so rounding never culls a box the ray meets; the
+//! watertight triangle test then decides.
+
+use glam::{Vec3A, Vec4};
+use obvhs::bvh2::Bvh2;
+
+/// An unused lane.
+const NONE: u32 = u32::MAX;
+/// Subtrees of at most this many triangles are one leaf.
+const LEAF_MAX: u32 = 4;
+
+/// Four children: their boxes (each axis's four minima, then maxima), and per lane an inner
+/// node (`count` 0, `child` its index), a leaf (`count` triangles from `child`) or nothing
+/// (`count` [`NONE`]; its box is all +∞, which no ray meets).
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
+struct Node {
+    /// `b[0]` the minima, `b[1]` the maxima, per axis.
+    b: [[Vec4; 3]; 2],
+    child: [u32; 4],
+    count: [u32; 4],
+}
+
+const EMPTY_NODE: Node = Node {
+    b: [[Vec4::INFINITY; 3]; 2],
+    child: [NONE; 4],
+    count: [NONE; 4],
+};
+
+/// 1 + 2γ₃, γₙ = nu / (1 − nu), u = 2⁻²⁴ (Ize 2013, with Pharr et al.'s γ bounds).
+const ROBUST: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
+
+/// The 4-wide tree; node 0 is the root.
+pub struct Wide {
+    nodes: Vec<Node>,
+}
+
+/// A ray prepared for box tests: origin and inverse direction splatted per axis, and per axis
+/// which bound it enters by (the minimum where the direction is positive).
+struct BoxRay {
+    o: [Vec4; 3],
+    inv: [Vec4; 3],
+    near: [usize; 3],
+}
+
+impl BoxRay {
+    /// `dir` must have no negative zeros. A zero component's inverse is +∞: the slab distances
+    /// are then ±∞, and 0·∞ (NaN) happens only for an origin exactly on a box face along that
+    /// axis — which the boxes' widening ([`Wide::fill`]) puts where no triangle is, so whatever
+    /// the lane answers is right.
+    #[inline(always)]
+    fn new(o: Vec3A, dir: Vec3A) -> Self {
+        let inv = [1.0 / dir.x, 1.0 / dir.y, 1.0 / dir.z];
+        BoxRay {
+            o: [Vec4::splat(o.x), Vec4::splat(o.y), Vec4::splat(o.z)],
+            inv: inv.map(Vec4::splat),
+            near: inv.map(|i| (i < 0.0) as usize),
+        }
+    }
+
+    /// Which of the node's boxes the segment (0, tmax) meets (bit k for lane k), and each lane's
+    /// entry distance.
+    #[inline(always)]
+    fn test(&self, n: &Node, tmax: f32) -> (u32, Vec4) {
+        let [nx, ny, nz] = self.near;
+        let t0x = (n.b[nx][0] - self.o[0]) * self.inv[0];
+        let t1x = (n.b[1 - nx][0] - self.o[0]) * self.inv[0];
+        let t0y = (n.b[ny][1] - self.o[1]) * self.inv[1];
+        let t1y = (n.b[1 - ny][1] - self.o[1]) * self.inv[1];
+        let t0z = (n.b[nz][2] - self.o[2]) * self.inv[2];
+        let t1z = (n.b[1 - nz][2] - self.o[2]) * self.inv[2];
+        let near = t0x.max(t0y).max(t0z).max(Vec4::ZERO);
+        let far = (t1x.min(t1y).min(t1z) * ROBUST).min(Vec4::splat(tmax));
+        (near.cmple(far).bitmask(), near)
+    }
+}
+
+/// The traversal stack: on the call stack while the tree is shallow enough, spilling to the
+/// heap for a degenerate tree that is not. Left uninitialised (a short probe would otherwise
+/// spend as long clearing it as walking the tree).
+struct Stack<T: Copy> {
+    inline: [std::mem::MaybeUninit<T>; 64],
+    len: usize,
+    spill: Vec<T>,
+}
+
+impl<T: Copy> Stack<T> {
+    #[inline(always)]
+    fn new() -> Self {
+        Stack {
+            inline: [const { std::mem::MaybeUninit::uninit() }; 64],
+            len: 0,
+            spill: Vec::new(),
+        }
+    }
+
+    #[inline(always)]
+    fn push(&mut self, v: T) {
+        if self.len < 64 {
+            self.inline[self.len].write(v);
+            self.len += 1;
+        } else {
+            self.spill.push(v);
+        }
+    }
+
+    #[inline(always)]
+    fn pop(&mut self) -> Option<T> {
+        if !self.spill.is_empty() {
+            return self.spill.pop();
+        }
+        if self.len == 0 {
+            return None;
+        }
+        self.len -= 1;
+        // SAFETY: slots below `len` were written by `push`.
+        Some(unsafe { self.inline[self.len].assume_init() })
+    }
+}
+
+impl Wide {
+    /// Collapse `bvh`; also returns the new triangle order: entry k is the binary tree's
+    /// primitive slot that becomes triangle k.
+    pub fn collapse(bvh: &Bvh2) -> (Self, Vec<u32>) {
+        let src = &bvh.nodes;
+        let mut nodes = vec![EMPTY_NODE];
+        let mut order = Vec::with_capacity(bvh.primitive_indices.len());
+        if src.is_empty() {
+            return (Wide { nodes }, order);
+        }
+        // Triangles under each binary node: children before parents, in a reversed preorder
+        // (reinsertion leaves no index order to rely on).
+        let mut pre = Vec::with_capacity(src.len());
+        let mut todo = vec![0u32];
+        while let Some(n) = todo.pop() {
+            pre.push(n);
+            let s = &src[n as usize];
+            if s.prim_count == 0 {
+                todo.push(s.first_index);
+                todo.push(s.first_index + 1);
+            }
+        }
+        let mut under = vec![0u32; src.len()];
+        for &n in pre.iter().rev() {
+            let s = &src[n as usize];
+            under[n as usize] = if s.prim_count > 0 {
+                s.prim_count
+            } else {
+                under[s.first_index as usize] + under[s.first_index as usize + 1]
+            };
+        }
+        // A leaf lane for binary subtree `c` (at most LEAF_MAX triangles, or one binary leaf):
+        // its triangles appended to `order`, left to right.
+        let leaf = |c: u32, order: &mut Vec<u32>| -> (u32, u32) {
+            let start = order.len() as u32;
+            // Never more entries than the subtree has leaves.
+            let mut todo = [c; LEAF_MAX as usize];
+            let mut top = 1;
+            while top > 0 {
+                top -= 1;
+                let s = &src[todo[top] as usize];
+                if s.prim_count > 0 {
+                    order.extend(s.first_index..s.first_index + s.prim_count);
+                } else {
+                    todo[top] = s.first_index + 1;
+                    todo[top + 1] = s.first_index;
+                    top += 2;
+                }
+            }
+            (start, order.len() as u32 - start)
+        };
+        let opens = |c: u32| under[c as usize] > LEAF_MAX && src[c as usize].prim_count == 0;
+        if !opens(0) {
+            let (start, count) = leaf(0, &mut order);
+            Self::fill(&mut nodes[0], 0, src[0].aabb, count, start);
+            return (Wide { nodes }, order);
+        }
+        // (binary node, the 4-wide node its children fill), depth first.
+        let mut work = vec![(0u32, 0u32)];
+        while let Some((at, dst)) = work.pop() {
+            let first = src[at as usize].first_index;
+            let mut kids = [first, first + 1, NONE, NONE];
+            let mut n = 2;
+            while n < 4 {
+                // Open the inner child of largest area (the first of equals).
+                let mut best: Option<usize> = None;
+                for (k, &c) in kids[..n].iter().enumerate() {
+                    if opens(c)
+                        && best.is_none_or(|b| {
+                            src[c as usize].aabb.half_area()
+                                > src[kids[b] as usize].aabb.half_area()
+                        })
+                    {
+                        best = Some(k);
+                    }
+                }
+                let Some(b) = best else { break };
+                let f = src[kids[b] as usize].first_index;
+                kids[b] = f;
+                kids[n] = f + 1;
+                n += 1;
+            }
+            // Inner children are pushed in reverse so they are numbered and filled in order.
+            let mut inner = [(0u32, 0u32); 4];
+            let mut m = 0;
+            for (lane, &c) in kids[..n].iter().enumerate() {
+                if opens(c) {
+                    let idx = nodes.len() as u32;
+                    nodes.push(EMPTY_NODE);
+                    Self::fill(&mut nodes[dst as usize], lane, src[c as usize].aabb, 0, idx);
+                    inner[m] = (c, idx);
+                    m += 1;
+                } else {
+                    let (start, count) = leaf(c, &mut order);
+                    Self::fill(
+                        &mut nodes[dst as usize],
+                        lane,
+                        src[c as usize].aabb,
+                        count,
+                        start,
+                    );
+                }
+            }
+            work.extend(inner[..m].iter().rev());
+        }
+        (Wide { nodes }, order)
+    }
+
+    /// Lane `lane` of `n`: box `b` widened each way by an ULP (at least 2⁻¹⁰⁰), so a ray with
+    /// a zero direction component starting exactly in the plane of one of the box's faces (along
+    /// an axis-aligned wall) is strictly inside that slab: its distance to the face is then
+    /// (gap)·∞ = ∞, not 0·∞. A subnormal component (inverse ∞ too) drifts less than 2⁻¹⁰⁰
+    /// over any ray in occlusion space. Nothing the widening adds can be met.
+    fn fill(n: &mut Node, lane: usize, b: obvhs::aabb::Aabb, count: u32, child: u32) {
+        const TINY: f32 = 7.888_609e-31; // 2^-100
+        for axis in 0..3 {
+            let (lo, hi) = (b.min[axis], b.max[axis]);
+            n.b[0][axis][lane] = lo.next_down().min(lo - TINY);
+            n.b[1][axis][lane] = hi.next_up().max(hi + TINY);
+        }
+        n.count[lane] = count;
+        n.child[lane] = child;
+    }
+
+    /// Does any triangle block the segment (0, tmax) from `o` along `dir` (no negative zeros;
+    /// `blocks(i)` tests triangle `i`)? Stops at the first blocker.
+    #[inline]
+    pub fn occluded(
+        &self,
+        o: Vec3A,
+        dir: Vec3A,
+        tmax: f32,
+        mut blocks: impl FnMut(usize) -> bool,
+    ) -> bool {
+        let ray = BoxRay::new(o, dir);
+        let mut stack: Stack<u32> = Stack::new();
+        let mut at = 0u32;
+        loop {
+            let n = &self.nodes[at as usize];
+            let (mut mask, _) = ray.test(n, tmax);
+            while mask != 0 {
+                let lane = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let (child, count) = (n.child[lane], n.count[lane]);
+                if count == 0 {
+                    stack.push(child);
+                } else {
+                    for i in child..child + count {
+                        if blocks(i as usize) {
+                            return true;
+                        }
+                    }
+                }
+            }
+            match stack.pop() {
+                Some(next) => at = next,
+                None => return false,
+            }
+        }
+    }
+
+    /// The nearest triangle in (0, tmax) from `o` along `dir` (no negative zeros), `hit(i)`
+    /// being triangle `i`'s distance (∞ for a miss). Children are walked nearest box first;
+    /// between triangles at exactly one distance the first met wins.
+    #[inline]
+    pub fn closest(
+        &self,
+        o: Vec3A,
+        dir: Vec3A,
+        tmax: f32,
+        mut hit: impl FnMut(usize) -> f32,
+    ) -> Option<(f32, u32)> {
+        let ray = BoxRay::new(o, dir);
+        let mut stack: Stack<(u32, f32)> = Stack::new();
+        let mut best: Option<(f32, u32)> = None;
+        let mut bound = tmax;
+        let mut at = 0u32;
+        loop {
+            let n = &self.nodes[at as usize];
+            let (mut mask, near) = ray.test(n, bound);
+            let near = near.to_array();
+            let mut order = [(0f32, 0usize); 4];
+            let mut k = 0;
+            while mask != 0 {
+                let lane = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let mut j = k;
+                while j > 0 && order[j - 1].0 > near[lane] {
+                    order[j] = order[j - 1];
+                    j -= 1;
+                }
+                order[j] = (near[lane], lane);
+                k += 1;
+            }
+            for &(_, lane) in &order[..k] {
+                let (child, count) = (n.child[lane], n.count[lane]);
+                if count != 0 {
+                    for i in child..child + count {
+                        let d = hit(i as usize);
+                        if d < bound {
+                            bound = d;
+                            best = Some((d, i));
+                        }
+                    }
+                }
+            }
+            for &(t, lane) in order[..k].iter().rev() {
+                if n.count[lane] == 0 {
+                    stack.push((n.child[lane], t));
+                }
+            }
+            loop {
+                match stack.pop() {
+                    // Entry distances are not widened: leave room for their rounding.
+                    Some((_, t)) if t > bound * ROBUST => continue,
+                    Some((next, _)) => {
+                        at = next;
+                        break;
+                    }
+                    None => return best,
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod wide_test {
+    use super::*;
+    use crate::bvh::WatertightRay;
+    use obvhs::{BvhBuildParams, triangle::Triangle};
+
+    fn soup(n: usize, seed: u32) -> Vec<Triangle> {
+        let mut r = crate::lights::unit_stream(seed);
+        (0..n)
+            .map(|_| {
+                let c = Vec3A::new(r(), r(), r()) * 20.0;
+                let mut v = || c + (Vec3A::new(r(), r(), r()) - 0.5) * 2.0;
+                Triangle {
+                    v0: v(),
+                    v1: v(),
+                    v2: v(),
+                }
+            })
+            .collect()
+    }
+
+    /// The binary tree lumel collapses (one triangle per leaf).
+    fn bvh2(tris: &[Triangle]) -> Bvh2 {
+        super::super::ploc_bvh2(tris, BvhBuildParams::medium_build())
+    }
+
+    /// Every lane's box holds what is under it, and the leaves hold every primitive slot once,
+    /// at most LEAF_MAX each.
+    #[test]
+    fn the_collapse_keeps_every_triangle_once_under_boxes_that_hold_it() {
+        for n in [1, 2, 3, 4, 5, 17, 1000] {
+            let tris = soup(n, n as u32);
+            let b = bvh2(&tris);
+            let (w, order) = Wide::collapse(&b);
+            let mut sorted = order.clone();
+            sorted.sort_unstable();
+            assert_eq!(
+                sorted,
+                (0..b.primitive_indices.len() as u32).collect::<Vec<_>>()
+            );
+            let tri = |k: u32| tris[b.primitive_indices[order[k as usize] as usize] as usize];
+            let mut seen = vec![0u32; order.len()];
+            let mut todo = vec![0usize];
+            while let Some(at) = todo.pop() {
+                let node = &w.nodes[at];
+                for lane in 0..4 {
+                    let (child, count) = (node.child[lane], node.count[lane]);
+                    let lo = Vec3A::new(node.b[0][0][lane], node.b[0][1][lane], node.b[0][2][lane]);
+                    let hi = Vec3A::new(node.b[1][0][lane], node.b[1][1][lane], node.b[1][2][lane]);
+                    if count == NONE {
+                        assert!(!lo.is_finite() && hi.x == f32::INFINITY);
+                        continue;
+                    }
+                    if count == 0 {
+                        let c = &w.nodes[child as usize];
+                        for l in (0..4).filter(|&l| c.count[l] != NONE) {
+                            for axis in 0..3 {
+                                assert!(c.b[0][axis][l] >= lo[axis] && c.b[1][axis][l] <= hi[axis]);
+                            }
+                        }
+                        todo.push(child as usize);
+                    } else {
+                        assert!(count <= LEAF_MAX, "{count}");
+                        for k in child..child + count {
+                            seen[k as usize] += 1;
+                            let t = tri(k);
+                            for v in [t.v0, t.v1, t.v2] {
+                                assert!(v.cmpge(lo).all() && v.cmple(hi).all());
+                            }
+                        }
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&s| s == 1), "{n}");
+        }
+    }
+
+    /// Against testing every triangle: the same blocked/unblocked answer and the same nearest
+    /// distance, on trees whose root is a leaf (1–4 triangles) and on real ones — with rays
+    /// along axes (zero direction components) starting on box faces, where slab tests round.
+    #[test]
+    fn traversal_answers_what_testing_every_triangle_answers() {
+        let mut r = crate::lights::unit_stream(41);
+        for n in [1, 2, 4, 5, 300] {
+            // An axis-aligned quad grid (boxes with faces in the planes rays start in), then a
+            // soup; the smallest trees keep the first 1–4 grid triangles.
+            let mut tris = Vec::new();
+            for i in 0..6 {
+                for j in 0..6 {
+                    let (x, z) = (i as f32 * 2.0, j as f32 * 2.0);
+                    let p = |dx: f32, dz: f32| Vec3A::new(x + dx, 10.0, z + dz);
+                    tris.push(Triangle {
+                        v0: p(0.0, 0.0),
+                        v1: p(2.0, 0.0),
+                        v2: p(2.0, 2.0),
+                    });
+                    tris.push(Triangle {
+                        v0: p(0.0, 0.0),
+                        v1: p(2.0, 2.0),
+                        v2: p(0.0, 2.0),
+                    });
+                }
+            }
+            tris.extend(soup(n, 100 + n as u32));
+            if n < 5 {
+                tris.truncate(n);
+            }
+            let b = bvh2(&tris);
+            let (w, order) = Wide::collapse(&b);
+            let ordered: Vec<Triangle> = order
+                .iter()
+                .map(|&s| tris[b.primitive_indices[s as usize] as usize])
+                .collect();
+            let (mut hits, mut misses) = (0, 0);
+            for k in 0..4000 {
+                let (o, dir) = if k % 2 == 0 {
+                    let o = Vec3A::new(r(), r(), r()) * 20.0;
+                    (o, (Vec3A::new(r(), r(), r()) - 0.5).normalize())
+                } else {
+                    // On a grid line (x or z a multiple of 2), straight up or along an axis.
+                    let o = Vec3A::new((r() * 6.0).floor() * 2.0, 5.0 + r() * 4.0, r() * 12.0);
+                    let dir = [Vec3A::Y, Vec3A::X, Vec3A::Z][k % 3];
+                    (o, dir)
+                };
+                let tmax = r() * 30.0;
+                let wr = WatertightRay::new(o, dir, tmax);
+                let dist = |i: usize| {
+                    let t = &ordered[i];
+                    wr.intersect(t.v0, t.v1, t.v2)
+                };
+                let brute = (0..ordered.len())
+                    .map(dist)
+                    .filter(|&d| d < tmax)
+                    .min_by(f32::total_cmp);
+                let blocked = w.occluded(o, dir, tmax, |i| dist(i) < tmax);
+                assert_eq!(blocked, brute.is_some(), "ray {k} from {o} along {dir}");
+                let near = w.closest(o, dir, tmax, dist).map(|h| h.0);
+                assert_eq!(near.map(f32::to_bits), brute.map(f32::to_bits), "ray {k}");
+                if blocked {
+                    hits += 1;
+                } else {
+                    misses += 1;
+                }
+            }
+            let few = if n < 5 { 5 } else { 100 };
+            assert!(hits > few && misses > 100, "{n}: {hits} {misses}");
+        }
+    }
+
+    #[test]
+    fn the_stack_spills_to_the_heap_and_pops_in_order() {
+        let mut s: Stack<(u32, f32)> = Stack::new();
+        for i in 0..200u32 {
+            s.push((i, i as f32));
+        }
+        for i in (0..200u32).rev() {
+            assert_eq!(s.pop(), Some((i, i as f32)));
+        }
+        assert_eq!(s.pop(), None);
+    }
+
+    #[test]
+    fn an_empty_tree_meets_nothing() {
+        let (w, order) = Wide::collapse(&Bvh2::default());
+        assert!(order.is_empty());
+        assert!(!w.occluded(Vec3A::ZERO, Vec3A::Y, 1.0, |_| true));
+        assert!(w.closest(Vec3A::ZERO, Vec3A::Y, 1.0, |_| 0.5).is_none());
+    }
+}
