@@ -8,7 +8,7 @@ threads as lumel used (the Python loop is in embreex's C code, which releases th
 Checks agreement and prints both rates and their ratios, measured in this one run.
 
     pip install embreex numpy
-    python3 tools/bench_embree.py [SCENE] [--lights RIG] [--rays 2000000] [--json]
+    python3 tools/bench_embree.py [SCENE] [--lights RIG] [--rays 2000000] [--bvh slow] [--json]
 """
 import argparse
 import json
@@ -54,6 +54,8 @@ def main():
     ap.add_argument("--rays", type=int, default=2_000_000)
     ap.add_argument("--point-lights", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--bvh", default=None, choices=["fastest", "fast", "medium", "slow"],
+                    help="lumel's BVH build preset (default: the normal quality's)")
     ap.add_argument("-o", "--out", default=os.path.join(ROOT, "target", "bench_occlusion"))
     ap.add_argument("--json", action="store_true", help="print the result as JSON only")
     args = ap.parse_args()
@@ -66,6 +68,8 @@ def main():
            "--point-lights", str(args.point_lights), "--repeat", str(args.repeat)]
     if lights:
         cmd += ["--lights", lights]
+    if args.bvh:
+        cmd += ["--bvh", args.bvh]
     lumel = json.loads(subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True,
                                       text=True).stdout)
 
