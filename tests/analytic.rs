@@ -212,6 +212,8 @@ fn box_on_floor_umbra_is_exact_geometry() {
     s.light(json!({"type": "point", "intensity": 20.0}), lp, None);
     let path = d.join("box.gltf");
     s.write_gltf(&path);
+    let p = lumel::pipeline::prepare(&job(&path, &d)).unwrap();
+    assert_eq!(lumel::pipeline::cpu_layout(&p), lumel::bvh::Layout::Wide);
     for r in bake_each(&job(&path, &d)) {
         assert!(r.counters.shadow_rays > 0);
         let (mut dark, mut lit, mut wrong) = (0, 0, 0);
@@ -232,10 +234,11 @@ fn box_on_floor_umbra_is_exact_geometry() {
     }
 }
 
-/// The same box on the floor, both finely tessellated (5,600 triangles for ≈ 3,000 texels: more
-/// triangles than texels, many in each leaf's box) — with the same exact umbra.
+/// The same box on the floor, both finely tessellated (5,600 triangles for ≈ 3,000 texels):
+/// too few rays per triangle for the 4-wide tree's collapse to pay, so validity and shadows run
+/// on the binary tree — with the same exact umbra (the coarse box above runs on the 4-wide tree).
 #[test]
-fn finely_tessellated_box_on_floor_stays_exact() {
+fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
     let d = tmpdir("box_fine");
     let mut s = SceneBuilder::default();
     s.add(subdivide(floor(3.0, 0.0), 20));
@@ -248,6 +251,7 @@ fn finely_tessellated_box_on_floor_stays_exact() {
     let j = job(&path, &d);
     let p = lumel::pipeline::prepare(&j).unwrap();
     assert_eq!(p.scene.triangle_count(), 2 * 400 + 12 * 400);
+    assert_eq!(lumel::pipeline::cpu_layout(&p), lumel::bvh::Layout::Binary);
     for r in bake_each(&j) {
         let (mut dark, mut lit, mut wrong, mut under, mut deep) = (0, 0, 0, 0, 0);
         for (t, v) in r.texels.iter().zip(&r.values) {

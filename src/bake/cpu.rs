@@ -1,8 +1,9 @@
 //! The reference backend: every sample on a rayon worker, occlusion through the 4-wide BVH
-//! (`bvh::wide`) with the watertight test. `shaders/bake.wgsl` is this file's `shade_sample` in WGSL — except the
-//! shadow cache (`Occluders::occluded_cached`, one slot per light per run of neighbouring
-//! samples), which changes which triangle answers a query, never the answer, and so has no twin
-//! in the shader (one GPU thread shades one sample).
+//! (`bvh::wide`; the binary tree for very fine meshes) with the watertight test.
+//! `shaders/bake.wgsl` is this file's `shade_sample` in WGSL — except the shadow cache
+//! (`Occluders::occluded_cached`, one slot per light per run of neighbouring samples), which
+//! changes which triangle answers a query, never the answer, and so has no twin in the shader
+//! (one GPU thread shades one sample).
 
 use super::{Backend, BakeInput, BakeOutput, Counters};
 use crate::bvh::{Layout, NO_OCCLUDER, offset_ray_origin};
