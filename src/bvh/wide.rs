@@ -87,8 +87,8 @@ impl BoxRay {
 }
 
 /// The traversal stack: on the call stack while the tree is shallow enough, spilling to the
-/// heap for a degenerate tree that is not. Left uninitialised (a short probe would otherwise
-/// spend as long clearing it as walking the tree).
+/// heap for a degenerate tree that is not. Left uninitialised: no slot is read before `push`
+/// writes it, and zeroing 64 entries per ray is work the walk does not need.
 struct Stack<T: Copy> {
     inline: [std::mem::MaybeUninit<T>; 64],
     len: usize,
