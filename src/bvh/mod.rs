@@ -639,17 +639,14 @@ impl Occluders {
             let t = &tris[i];
             wr.intersect(t[0], t[1], t[2])
         };
-        if let Tree::Wide(w) = &self.tree {
-            return w
-                .closest(ray.origin, ray.direction, bound, |i| {
-                    let t = &tris[i];
-                    wr.intersect(t[0], t[1], t[2])
-                })
-                .map(|(t, i)| (t, i as usize));
-        }
         let mut hit = obvhs::ray::RayHit::none();
         let found = match &self.tree {
-            Tree::Empty | Tree::Wide(_) => false,
+            Tree::Empty => false,
+            Tree::Wide(w) => {
+                return w
+                    .closest(ray.origin, ray.direction, bound, |i| test(&ray, i))
+                    .map(|(t, i)| (t, i as usize));
+            }
             Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
             Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
         };
@@ -685,7 +682,12 @@ mod bvh_test {
     }
 
     /// `n` random triangles about `size` across, in the cube [0, extent]³.
-    fn soup(n: usize, extent: f32, size: f32, r: &mut impl FnMut() -> f32) -> Vec<[Vec3; 3]> {
+    pub(super) fn soup(
+        n: usize,
+        extent: f32,
+        size: f32,
+        r: &mut impl FnMut() -> f32,
+    ) -> Vec<[Vec3; 3]> {
         (0..n)
             .map(|_| {
                 let c = Vec3::new(r(), r(), r()) * extent;

@@ -361,17 +361,15 @@ mod wide_test {
     use crate::bvh::WatertightRay;
     use obvhs::{BvhBuildParams, triangle::Triangle};
 
+    /// `bvh_test`'s random soup (triangles of size 2 over a 20-wide cube) as obvhs triangles.
     fn soup(n: usize, seed: u32) -> Vec<Triangle> {
         let mut r = crate::lights::unit_stream(seed);
-        (0..n)
-            .map(|_| {
-                let c = Vec3A::new(r(), r(), r()) * 20.0;
-                let mut v = || c + (Vec3A::new(r(), r(), r()) - 0.5) * 2.0;
-                Triangle {
-                    v0: v(),
-                    v1: v(),
-                    v2: v(),
-                }
+        super::super::bvh_test::soup(n, 20.0, 2.0, &mut r)
+            .into_iter()
+            .map(|[v0, v1, v2]| Triangle {
+                v0: v0.into(),
+                v1: v1.into(),
+                v2: v2.into(),
             })
             .collect()
     }
