@@ -207,7 +207,7 @@ impl Occluders {
         }
         let mut kept = None;
         let mut wide_slots = None;
-        let (tree, order) = match layout {
+        let (mut tree, order) = match layout {
             Layout::Wide => {
                 let b = ploc_bvh2(&input, params);
                 let (w, slots) = wide::Wide::collapse(&b);
@@ -247,13 +247,16 @@ impl Occluders {
                 (Tree::Binary(b), order)
             }
         };
-        let tris = order
+        let tris: Vec<[Vec3A; 3]> = order
             .par_iter()
             .map(|&i| {
                 let t = &input[i as usize];
                 [t.v0, t.v1, t.v2]
             })
             .collect();
+        if let Tree::Wide(w) = &mut tree {
+            w.pack(&tris);
+        }
         let boxes = match (&tree, kept) {
             _ if !box_queries => None,
             (Tree::Cw(_), Some(bvh)) => {
@@ -354,10 +357,13 @@ impl Occluders {
             Tree::Empty => false,
             Tree::Cw(b) => !b.ray_traverse_miss(ray, test),
             Tree::Binary(b) => !b.ray_traverse_miss(ray, test),
-            Tree::Wide(w) => {
-                let mut test = test;
-                w.occluded(ray.origin, ray.direction, tmax, |i| test(&ray, i) < tmax)
-            }
+            Tree::Wide(w) => match w.occluded(&wr, ray.direction) {
+                Some(i) => {
+                    blocker = i;
+                    true
+                }
+                None => false,
+            },
         };
         *cache = blocker;
         hit
@@ -644,7 +650,7 @@ impl Occluders {
             Tree::Empty => false,
             Tree::Wide(w) => {
                 return w
-                    .closest(ray.origin, ray.direction, bound, |i| test(&ray, i))
+                    .closest(wr, ray.direction, bound)
                     .map(|(t, i)| (t, i as usize));
             }
             Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),

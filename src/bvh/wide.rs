@@ -12,6 +12,7 @@
 //! exit distances are widened by 1 + 2γ₃ so rounding never culls a box the ray meets; the
 //! watertight triangle test then decides.
 
+use super::WatertightRay;
 use glam::{Vec3A, Vec4};
 use obvhs::bvh2::Bvh2;
 
@@ -21,8 +22,8 @@ const NONE: u32 = u32::MAX;
 const LEAF_MAX: u32 = 4;
 
 /// Four children: their boxes (each axis's four minima, then maxima), and per lane an inner
-/// node (`count` 0, `child` its index), a leaf (`count` triangles from `child`) or nothing
-/// (`count` [`NONE`]; its box is all +∞, which no ray meets).
+/// node (`count` 0, `child` its index), a leaf (`count` triangles, `child` its [`Leaf`]) or
+/// nothing (`count` [`NONE`]; its box is all +∞, which no ray meets).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(64))]
 struct Node {
@@ -41,9 +42,23 @@ const EMPTY_NODE: Node = Node {
 /// 1 + 2γ₃, γₙ = nu / (1 − nu), u = 2⁻²⁴ (Ize 2013, with Pharr et al.'s γ bounds).
 const ROBUST: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
 
+/// A leaf's triangles side by side, so one ray tests all of them in one pass of SIMD
+/// arithmetic ([`LeafRay`]): `v[k][axis]` holds, lane by lane, vertex k's coordinate along
+/// `axis`. A leaf of fewer than four repeats its last triangle in the spare lanes: a repeat can
+/// only tie with the lane it copies, and ties go to the lowest lane, so no lane mask is needed.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+struct Leaf {
+    v: [[Vec4; 3]; 3],
+    /// Its first triangle (they are a run of `count`).
+    first: u32,
+    count: u32,
+}
+
 /// The 4-wide tree; node 0 is the root.
 pub struct Wide {
     nodes: Vec<Node>,
+    leaves: Vec<Leaf>,
 }
 
 /// A ray prepared for box tests: origin and inverse direction splatted per axis, and per axis
@@ -83,6 +98,60 @@ impl BoxRay {
         let near = t0x.max(t0y).max(t0z).max(Vec4::ZERO);
         let far = (t1x.min(t1y).min(t1z) * ROBUST).min(Vec4::splat(tmax));
         (near.cmple(far).bitmask(), near)
+    }
+}
+
+/// A ray prepared for leaf tests: the watertight test's origin, shear rows and `tmax`, each
+/// component splatted over four lanes.
+struct LeafRay {
+    o: [Vec4; 3],
+    /// `rows[r][axis]`: row_x, row_y, row_z of [`WatertightRay`].
+    rows: [[Vec4; 3]; 3],
+    tmax: Vec4,
+}
+
+impl LeafRay {
+    #[inline(always)]
+    fn new(wr: &WatertightRay) -> Self {
+        let splat = |v: Vec3A| [Vec4::splat(v.x), Vec4::splat(v.y), Vec4::splat(v.z)];
+        LeafRay {
+            o: splat(wr.origin),
+            rows: [splat(wr.row_x), splat(wr.row_y), splat(wr.row_z)],
+            tmax: Vec4::splat(wr.tmax),
+        }
+    }
+
+    /// Each lane's distance along the ray, ∞ for a miss: [`WatertightRay::intersect`] step for
+    /// step, four triangles at once — the same operations in the same order (glam's `dot` adds
+    /// x and y, then z), so every lane is that function's answer bit for bit.
+    #[inline(always)]
+    fn distances(&self, l: &Leaf) -> Vec4 {
+        let rel = |k: usize| {
+            let v = &l.v[k];
+            [v[0] - self.o[0], v[1] - self.o[1], v[2] - self.o[2]]
+        };
+        let (a, b, c) = (rel(0), rel(1), rel(2));
+        let dot = |p: &[Vec4; 3], r: &[Vec4; 3]| p[0] * r[0] + p[1] * r[1] + p[2] * r[2];
+        let [rx, ry, rz] = &self.rows;
+        let (ax, ay) = (dot(&a, rx), dot(&a, ry));
+        let (bx, by) = (dot(&b, rx), dot(&b, ry));
+        let (cx, cy) = (dot(&c, rx), dot(&c, ry));
+        let u = cx * by - cy * bx;
+        let v = ax * cy - ay * cx;
+        let w = bx * ay - by * ax;
+        let zero = Vec4::ZERO;
+        let mixed = (u.cmplt(zero) | v.cmplt(zero) | w.cmplt(zero))
+            & (u.cmpgt(zero) | v.cmpgt(zero) | w.cmpgt(zero));
+        if mixed.all() {
+            // The common case: the ray passes outside all four.
+            return Vec4::INFINITY;
+        }
+        let det = u + v + w;
+        let t = u * dot(&a, rz) + v * dot(&b, rz) + w * dot(&c, rz);
+        let flip = det.cmplt(zero);
+        let (det, t) = (Vec4::select(flip, -det, det), Vec4::select(flip, -t, t));
+        let miss = mixed | det.cmpeq(zero) | t.cmple(zero) | t.cmpge(self.tmax * det);
+        Vec4::select(miss, Vec4::INFINITY, t / det)
     }
 }
 
@@ -135,9 +204,10 @@ impl Wide {
     pub fn collapse(bvh: &Bvh2) -> (Self, Vec<u32>) {
         let src = &bvh.nodes;
         let mut nodes = vec![EMPTY_NODE];
+        let mut leaves = Vec::new();
         let mut order = Vec::with_capacity(bvh.primitive_indices.len());
         if src.is_empty() {
-            return (Wide { nodes }, order);
+            return (Wide { nodes, leaves }, order);
         }
         // Triangles under each binary node: children before parents, in a reversed preorder
         // (reinsertion leaves no index order to rely on).
@@ -161,8 +231,8 @@ impl Wide {
             };
         }
         // A leaf lane for binary subtree `c` (at most LEAF_MAX triangles, or one binary leaf):
-        // its triangles appended to `order`, left to right.
-        let leaf = |c: u32, order: &mut Vec<u32>| -> (u32, u32) {
+        // its triangles appended to `order`, left to right; (its Leaf, their count).
+        let leaf = |c: u32, order: &mut Vec<u32>, leaves: &mut Vec<Leaf>| -> (u32, u32) {
             let start = order.len() as u32;
             // Never more entries than the subtree has leaves.
             let mut todo = [c; LEAF_MAX as usize];
@@ -178,13 +248,19 @@ impl Wide {
                     top += 2;
                 }
             }
-            (start, order.len() as u32 - start)
+            let count = order.len() as u32 - start;
+            leaves.push(Leaf {
+                v: [[Vec4::ZERO; 3]; 3],
+                first: start,
+                count,
+            });
+            (leaves.len() as u32 - 1, count)
         };
         let opens = |c: u32| under[c as usize] > LEAF_MAX && src[c as usize].prim_count == 0;
         if !opens(0) {
-            let (start, count) = leaf(0, &mut order);
-            Self::fill(&mut nodes[0], 0, src[0].aabb, count, start);
-            return (Wide { nodes }, order);
+            let (at, count) = leaf(0, &mut order, &mut leaves);
+            Self::fill(&mut nodes[0], 0, src[0].aabb, count, at);
+            return (Wide { nodes, leaves }, order);
         }
         // (binary node, the 4-wide node its children fill), depth first.
         let mut work = vec![(0u32, 0u32)];
@@ -222,19 +298,30 @@ impl Wide {
                     inner[m] = (c, idx);
                     m += 1;
                 } else {
-                    let (start, count) = leaf(c, &mut order);
-                    Self::fill(
-                        &mut nodes[dst as usize],
-                        lane,
-                        src[c as usize].aabb,
-                        count,
-                        start,
-                    );
+                    let (at, count) = leaf(c, &mut order, &mut leaves);
+                    Self::fill(&mut nodes[dst as usize], lane, src[c as usize].aabb, count, at);
                 }
             }
             work.extend(inner[..m].iter().rev());
         }
-        (Wide { nodes }, order)
+        (Wide { nodes, leaves }, order)
+    }
+
+    /// Copy the triangles into the leaves; `tris` in the order [`collapse`](Self::collapse)
+    /// returned (a leaf's `first` indexes it).
+    pub fn pack(&mut self, tris: &[[Vec3A; 3]]) {
+        use rayon::prelude::*;
+        self.leaves.par_iter_mut().for_each(|l| {
+            let first = l.first as usize;
+            for lane in 0..4 {
+                let t = &tris[first + lane.min(l.count as usize - 1)];
+                for (k, v) in t.iter().enumerate() {
+                    for axis in 0..3 {
+                        l.v[k][axis][lane] = v[axis];
+                    }
+                }
+            }
+        });
     }
 
     /// Lane `lane` of `n`: box `b` widened each way by an ULP (at least 2⁻¹⁰⁰), so a ray with
@@ -253,22 +340,17 @@ impl Wide {
         n.child[lane] = child;
     }
 
-    /// Does any triangle block the segment (0, tmax) from `o` along `dir` (no negative zeros;
-    /// `blocks(i)` tests triangle `i`)? Stops at the first blocker.
+    /// The first triangle (in leaf order) that blocks `wr`'s segment (0, tmax), if any; `dir`
+    /// is its direction with no negative zeros (the box test picks planes by sign).
     #[inline]
-    pub fn occluded(
-        &self,
-        o: Vec3A,
-        dir: Vec3A,
-        tmax: f32,
-        mut blocks: impl FnMut(usize) -> bool,
-    ) -> bool {
-        let ray = BoxRay::new(o, dir);
+    pub fn occluded(&self, wr: &WatertightRay, dir: Vec3A) -> Option<u32> {
+        let ray = BoxRay::new(wr.origin, dir);
+        let leaf_ray = LeafRay::new(wr);
         let mut stack: Stack<u32> = Stack::new();
         let mut at = 0u32;
         loop {
             let n = &self.nodes[at as usize];
-            let (mut mask, _) = ray.test(n, tmax);
+            let (mut mask, _) = ray.test(n, wr.tmax);
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
                 mask &= mask - 1;
@@ -276,35 +358,30 @@ impl Wide {
                 if count == 0 {
                     stack.push(child);
                 } else {
-                    for i in child..child + count {
-                        if blocks(i as usize) {
-                            return true;
-                        }
+                    let l = &self.leaves[child as usize];
+                    let hits = leaf_ray.distances(l).cmplt(leaf_ray.tmax).bitmask();
+                    if hits != 0 {
+                        return Some(l.first + hits.trailing_zeros());
                     }
                 }
             }
             match stack.pop() {
                 Some(next) => at = next,
-                None => return false,
+                None => return None,
             }
         }
     }
 
-    /// The nearest triangle in (0, tmax) from `o` along `dir` (no negative zeros), `hit(i)`
-    /// being triangle `i`'s distance (∞ for a miss). Children are walked nearest box first;
+    /// The nearest triangle in (0, bound) along `wr` (`bound` at most its tmax; `dir` as for
+    /// [`occluded`](Self::occluded)): distance and index. Children are walked nearest box first;
     /// between triangles at exactly one distance the first met wins.
     #[inline]
-    pub fn closest(
-        &self,
-        o: Vec3A,
-        dir: Vec3A,
-        tmax: f32,
-        mut hit: impl FnMut(usize) -> f32,
-    ) -> Option<(f32, u32)> {
-        let ray = BoxRay::new(o, dir);
+    pub fn closest(&self, wr: &WatertightRay, dir: Vec3A, bound: f32) -> Option<(f32, u32)> {
+        let ray = BoxRay::new(wr.origin, dir);
+        let leaf_ray = LeafRay::new(wr);
         let mut stack: Stack<(u32, f32)> = Stack::new();
         let mut best: Option<(f32, u32)> = None;
-        let mut bound = tmax;
+        let mut bound = bound;
         let mut at = 0u32;
         loop {
             let n = &self.nodes[at as usize];
@@ -326,12 +403,16 @@ impl Wide {
             for &(_, lane) in &order[..k] {
                 let (child, count) = (n.child[lane], n.count[lane]);
                 if count != 0 {
-                    for i in child..child + count {
-                        let d = hit(i as usize);
-                        if d < bound {
-                            bound = d;
-                            best = Some((d, i));
-                        }
+                    let l = &self.leaves[child as usize];
+                    let d = leaf_ray.distances(l);
+                    // Lanes at or beyond the bound (and NaNs) drop out; the lowest lane at the
+                    // least distance is the one a triangle-by-triangle loop would keep.
+                    let d = Vec4::select(d.cmplt(Vec4::splat(bound)), d, Vec4::INFINITY);
+                    let least = d.min_element();
+                    if least < bound {
+                        let lane = d.cmpeq(Vec4::splat(least)).bitmask().trailing_zeros();
+                        bound = least;
+                        best = Some((least, l.first + lane));
                     }
                 }
             }
@@ -416,7 +497,9 @@ mod wide_test {
                         todo.push(child as usize);
                     } else {
                         assert!(count <= LEAF_MAX, "{count}");
-                        for k in child..child + count {
+                        let l = &w.leaves[child as usize];
+                        assert_eq!(l.count, count);
+                        for k in l.first..l.first + count {
                             seen[k as usize] += 1;
                             let t = tri(k);
                             for v in [t.v0, t.v1, t.v2] {
@@ -461,11 +544,13 @@ mod wide_test {
                 tris.truncate(n);
             }
             let b = bvh2(&tris);
-            let (w, order) = Wide::collapse(&b);
+            let (mut w, order) = Wide::collapse(&b);
             let ordered: Vec<Triangle> = order
                 .iter()
                 .map(|&s| tris[b.primitive_indices[s as usize] as usize])
                 .collect();
+            let packed: Vec<[Vec3A; 3]> = ordered.iter().map(|t| [t.v0, t.v1, t.v2]).collect();
+            w.pack(&packed);
             let (mut hits, mut misses) = (0, 0);
             for k in 0..4000 {
                 let (o, dir) = if k % 2 == 0 {
@@ -487,10 +572,21 @@ mod wide_test {
                     .map(dist)
                     .filter(|&d| d < tmax)
                     .min_by(f32::total_cmp);
-                let blocked = w.occluded(o, dir, tmax, |i| dist(i) < tmax);
+                let blocker = w.occluded(&wr, dir);
+                let blocked = blocker.is_some();
                 assert_eq!(blocked, brute.is_some(), "ray {k} from {o} along {dir}");
-                let near = w.closest(o, dir, tmax, dist).map(|h| h.0);
-                assert_eq!(near.map(f32::to_bits), brute.map(f32::to_bits), "ray {k}");
+                if let Some(i) = blocker {
+                    assert!(dist(i as usize) < tmax, "ray {k}: {i} does not block");
+                }
+                let near = w.closest(&wr, dir, tmax);
+                assert_eq!(
+                    near.map(|h| h.0.to_bits()),
+                    brute.map(f32::to_bits),
+                    "ray {k}"
+                );
+                if let Some((d, i)) = near {
+                    assert_eq!(dist(i as usize).to_bits(), d.to_bits(), "ray {k}: {i}");
+                }
                 if blocked {
                     hits += 1;
                 } else {
@@ -500,6 +596,60 @@ mod wide_test {
             let few = if n < 5 { 5 } else { 100 };
             assert!(hits > few && misses > 100, "{n}: {hits} {misses}");
         }
+    }
+
+    /// The four-lane leaf test against the one-triangle test it transcribes: every lane's
+    /// distance bit for bit (misses ∞ in both), on leaves of 1–4 triangles (spare lanes repeat
+    /// the last), with axis-aligned directions and triangles seen edge-on among the random ones.
+    #[test]
+    fn the_leaf_test_is_the_triangle_test_lane_by_lane() {
+        let mut r = crate::lights::unit_stream(77);
+        let mut r = move || r() * 2.0 - 1.0;
+        let mut hits = 0;
+        for k in 0..50_000 {
+            let o = Vec3A::new(r(), r(), r()) * 3.0;
+            // Every other ray aims at the middle of the leaf's box (more hits); every fifth
+            // runs along an axis.
+            let mut dir = if k % 2 == 0 {
+                -o
+            } else {
+                Vec3A::new(r(), r(), r())
+            };
+            if k % 5 == 0 {
+                dir = [Vec3A::X, Vec3A::NEG_Y, Vec3A::Z][k % 3];
+            }
+            let dir = dir.normalize();
+            let count = 1 + k % 4;
+            let tris: Vec<[Vec3A; 3]> = (0..count)
+                .map(|j| {
+                    let a = Vec3A::new(r(), r(), r());
+                    let mut b = Vec3A::new(r(), r(), r());
+                    let c = Vec3A::new(r(), r(), r());
+                    if j == 1 {
+                        b.y = a.y; // a horizontal edge: edge-on to axis rays
+                    }
+                    [a, b, c]
+                })
+                .collect();
+            let mut w = Wide {
+                nodes: Vec::new(),
+                leaves: vec![Leaf {
+                    v: [[Vec4::ZERO; 3]; 3],
+                    first: 0,
+                    count: count as u32,
+                }],
+            };
+            w.pack(&tris);
+            let wr = WatertightRay::new(o, dir, 6.0 * r().abs());
+            let lanes = LeafRay::new(&wr).distances(&w.leaves[0]).to_array();
+            for (lane, d) in lanes.iter().enumerate() {
+                let t = &tris[lane.min(count - 1)];
+                let one = wr.intersect(t[0], t[1], t[2]);
+                assert_eq!(d.to_bits(), one.to_bits(), "case {k} lane {lane}");
+                hits += one.is_finite() as u32;
+            }
+        }
+        assert!(hits > 5000, "the case must exercise hits, got {hits}");
     }
 
     #[test]
@@ -516,9 +666,11 @@ mod wide_test {
 
     #[test]
     fn an_empty_tree_meets_nothing() {
-        let (w, order) = Wide::collapse(&Bvh2::default());
+        let (mut w, order) = Wide::collapse(&Bvh2::default());
         assert!(order.is_empty());
-        assert!(!w.occluded(Vec3A::ZERO, Vec3A::Y, 1.0, |_| true));
-        assert!(w.closest(Vec3A::ZERO, Vec3A::Y, 1.0, |_| 0.5).is_none());
+        w.pack(&[]);
+        let wr = WatertightRay::new(Vec3A::ZERO, Vec3A::Y, 1.0);
+        assert!(w.occluded(&wr, Vec3A::Y).is_none());
+        assert!(w.closest(&wr, Vec3A::Y, 1.0).is_none());
     }
 }
