@@ -96,15 +96,16 @@ impl<'a> Prober<'a> {
             return [None; PROBES as usize];
         }
         let dirs = probe_dirs(s);
+        let hits = match among {
+            Some(tris) => all.closest_among4(origin, &dirs, reach, tris),
+            None => std::array::from_fn(|k| {
+                all.closest_cached(origin, dirs[k], reach, &mut self.cache[k])
+            }),
+        };
         std::array::from_fn(|k| {
-            let dir = dirs[k];
-            let hit = match among {
-                Some(tris) => all.closest_among(origin, dir, reach, tris),
-                None => all.closest_cached(origin, dir, reach, &mut self.cache[k]),
-            };
-            hit.map(|(t, i)| {
+            hits[k].map(|(t, i)| {
                 let [a, b, c] = all.tris[i];
-                (t, Vec3::from((b - a).cross(c - a)).dot(dir) > 0.0)
+                (t, Vec3::from((b - a).cross(c - a)).dot(dirs[k]) > 0.0)
             })
         })
     }
@@ -154,6 +155,12 @@ const QUERY_LIMIT: usize = 4 * NEAR_LIMIT;
 /// costs about as much as a few samples' probes, so finely tessellated geometry (more
 /// triangles than texels) probes the BVH instead.
 const MIN_SAMPLES: u32 = 8;
+/// Samples a triangle must have for them to be grouped by tiles of 2^TILE_SHIFT texels square,
+/// each tile with its own neighbourhood: a large triangle's box reaches everything along its
+/// length (a floor under a room's furniture: crowded, or long lists every sample filters), a
+/// tile's only what is near that part of it.
+const SPLIT_SAMPLES: u32 = 64;
+const TILE_SHIFT: u32 = 4;
 /// Reach is widened this much (and by a few ULPs of the coordinates) where triangles are
 /// gathered, so rounding never loses one the probes would meet.
 const REACH_MARGIN: f32 = 1.01;
@@ -174,6 +181,89 @@ struct Neighbourhoods {
     reach: Vec<Reach>,
     start: Vec<u32>,
     crowded: Vec<bool>,
+}
+
+/// Which neighbourhood each sample's probes use: its triangle's, or on a triangle with at least
+/// [`SPLIT_SAMPLES`] samples its tile's (tiles of the triangle's texel box, from its corner).
+struct Groups {
+    of: Vec<u32>,
+    /// Per group, how many samples its triangle has: what [`MIN_SAMPLES`] is weighed against
+    /// (a tile on a large triangle's edge may hold a single sample, but its query is cheap).
+    weight: Vec<u32>,
+}
+
+impl Groups {
+    /// One group per triangle (`triangles[k]` is sample k's).
+    #[cfg(test)]
+    fn per_triangle(triangles: &[u32]) -> Self {
+        let groups = triangles.iter().max().map_or(0, |&m| m as usize + 1);
+        let mut weight = vec![0u32; groups];
+        for &t in triangles {
+            weight[t as usize] += 1;
+        }
+        Groups {
+            of: triangles.to_vec(),
+            weight,
+        }
+    }
+
+    /// Triangles' samples, large triangles' split by tiles.
+    fn tiled(samples: &[Sample], texels: &[Texel], triangles: &[u32]) -> Self {
+        #[derive(Clone, Copy)]
+        struct Extent {
+            n: u32,
+            lo: (u32, u32),
+            hi: (u32, u32),
+        }
+        let faces = triangles.iter().max().map_or(0, |&m| m as usize + 1);
+        let mut ext = vec![
+            Extent {
+                n: 0,
+                lo: (u32::MAX, u32::MAX),
+                hi: (0, 0),
+            };
+            faces
+        ];
+        for (s, &f) in samples.iter().zip(triangles) {
+            let t = &texels[s.texel as usize];
+            let e = &mut ext[f as usize];
+            e.n += 1;
+            e.lo = (e.lo.0.min(t.x), e.lo.1.min(t.y));
+            e.hi = (e.hi.0.max(t.x), e.hi.1.max(t.y));
+        }
+        // Tile columns per triangle (0: not split) and its first group.
+        let mut cols = vec![0u32; faces];
+        let mut base = Vec::with_capacity(faces);
+        let mut weight = Vec::with_capacity(faces);
+        for (f, e) in ext.iter().enumerate() {
+            base.push(weight.len() as u32);
+            let tiles = if e.n >= SPLIT_SAMPLES {
+                let c = ((e.hi.0 - e.lo.0) >> TILE_SHIFT) + 1;
+                cols[f] = c;
+                c * (((e.hi.1 - e.lo.1) >> TILE_SHIFT) + 1)
+            } else {
+                1
+            };
+            weight.extend(std::iter::repeat_n(e.n, tiles as usize));
+        }
+        let of = samples
+            .par_iter()
+            .zip(triangles)
+            .map(|(s, &f)| {
+                let (f, c) = (f as usize, cols[f as usize]);
+                if c == 0 {
+                    return base[f];
+                }
+                let t = &texels[s.texel as usize];
+                let (tx, ty) = (
+                    (t.x - ext[f].lo.0) >> TILE_SHIFT,
+                    (t.y - ext[f].lo.1) >> TILE_SHIFT,
+                );
+                base[f] + ty * c + tx
+            })
+            .collect();
+        Groups { of, weight }
+    }
 }
 
 /// What gathering knows of one triangle's samples: the box of their probe origins, how many,
@@ -214,24 +304,25 @@ impl Neighbourhoods {
     /// `None` where `all` has no box queries.
     fn gather(
         samples: &[Sample],
-        triangles: &[u32],
+        groups: &Groups,
         all: &Occluders,
         reach: f32,
         scene_scale: f32,
     ) -> Option<Self> {
-        if !all.has_box_queries() || triangles.len() != samples.len() {
+        if !all.has_box_queries() || groups.of.len() != samples.len() {
             return None;
         }
-        let faces = triangles.iter().max().map_or(0, |&m| m as usize + 1);
+        let faces = groups.weight.len();
         let mut boxes = vec![Gathered::EMPTY; faces];
-        for (s, &f) in samples.iter().zip(triangles) {
+        for (s, &f) in samples.iter().zip(&groups.of) {
             let ng = Vec3::from(s.geo_normal);
             let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
             boxes[f as usize].add(o, ng);
         }
         let lists: Vec<Option<(Vec<u32>, Vec<Reach>)>> = boxes
             .par_iter()
-            .map_init(Vec::new, |out, g| {
+            .zip(&groups.weight)
+            .map_init(Vec::new, |out, (g, &weight)| {
                 let Gathered {
                     lo,
                     hi,
@@ -242,7 +333,7 @@ impl Neighbourhoods {
                 if n == 0 {
                     return Some((Vec::new(), Vec::new()));
                 }
-                if n < MIN_SAMPLES {
+                if weight < MIN_SAMPLES {
                     return None; // a query would cost more than it saves
                 }
                 let ulps = lo.abs().max(hi.abs()).max_element() * (8.0 * f32::EPSILON);
@@ -312,14 +403,16 @@ pub fn drop_invalid(
             .all(|w| w[0].first + w[0].count == w[1].first),
         "a texel's samples follow the previous texel's"
     );
+    let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
+    drop(triangles);
     let near = Neighbourhoods::gather(
         &samples.samples,
-        &triangles,
+        &groups,
         all,
         SCREEN_TEXELS * texel_size,
         scene_scale,
     );
-    let near_of = |k: usize| near.as_ref().and_then(|n| n.of(triangles[k]));
+    let near_of = |k: usize| near.as_ref().and_then(|n| n.of(groups.of[k]));
     // Each texel is screened from its first sample: if no probe meets anything within
     // SCREEN_TEXELS, no sample of the texel (all within a texel of it) can be within reach of
     // a back face, and its other samples need no closer look. Most of a level's samples stop
@@ -347,7 +440,7 @@ pub fn drop_invalid(
             out
         })
         .collect();
-    drop(triangles);
+    drop(groups);
     let n_bad = bad.iter().filter(|b| **b).count();
     if n_bad == 0 {
         return Dropped::default();
@@ -468,38 +561,112 @@ mod validity_test {
         (tris, samples, groups)
     }
 
+    /// The floor's samples as if all on one triangle, each in a texel of 1/32: (texels, the
+    /// samples pointing at them, their triangle numbers).
+    fn on_one_triangle(samples: &[Sample]) -> (Vec<Texel>, Vec<Sample>, Vec<u32>) {
+        let texel = |s: &Sample| {
+            let [x, _, z] = s.position;
+            (((x + 1.0) * 32.0) as u32, ((z + 1.0) * 32.0) as u32)
+        };
+        let texels = samples
+            .iter()
+            .map(|s| Texel {
+                x: texel(s).0,
+                y: texel(s).1,
+                ..Default::default()
+            })
+            .collect();
+        let samples = samples
+            .iter()
+            .enumerate()
+            .map(|(k, s)| Sample {
+                texel: k as u32,
+                ..*s
+            })
+            .collect();
+        (texels, samples, vec![0; 4000])
+    }
+
+    #[test]
+    fn a_large_triangle_is_split_into_tiles() {
+        let (_, samples, _) = cluttered_floor();
+        let (texels, samples, mut tri) = on_one_triangle(&samples);
+        // The first 30 samples go to three small triangles (10 each), which stay whole.
+        for (k, t) in tri.iter_mut().take(30).enumerate() {
+            *t = 1 + k as u32 % 3;
+        }
+        let g = Groups::tiled(&samples, &texels, &tri);
+        let xy = |k: usize| {
+            let t = &texels[samples[k].texel as usize];
+            (t.x, t.y)
+        };
+        // Tiles run from the large triangle's texel box corner.
+        let lo = (30..samples.len())
+            .map(xy)
+            .fold((u32::MAX, u32::MAX), |a, t| (a.0.min(t.0), a.1.min(t.1)));
+        let mut owner = std::collections::HashMap::new();
+        for (k, &t) in tri.iter().enumerate() {
+            let (weight, key) = if k < 30 {
+                (10, (t, 0, 0))
+            } else {
+                let (x, y) = xy(k);
+                (
+                    3970,
+                    (0, (x - lo.0) >> TILE_SHIFT, (y - lo.1) >> TILE_SHIFT),
+                )
+            };
+            assert_eq!(g.weight[g.of[k] as usize], weight, "sample {k}");
+            let owns = *owner.entry(g.of[k]).or_insert(key);
+            assert_eq!(owns, key, "sample {k}: its group spans triangles or tiles");
+        }
+        // A group per small triangle and per tile: no two groups share one.
+        let keys: std::collections::HashSet<_> = owner.values().collect();
+        assert_eq!(keys.len(), owner.len());
+        assert!(owner.len() >= 3 + 16, "{} groups", owner.len());
+    }
+
     #[test]
     fn neighbourhood_probes_meet_what_bvh_probes_meet() {
-        let (tris, samples, groups) = cluttered_floor();
+        let (tris, samples, cells) = cluttered_floor();
         let all = Occluders::build_with_box_queries(
             &tris,
             crate::bvh::Layout::Wide,
             crate::bvh::BuildQuality::Medium,
         );
         let (reach, scale) = (0.1, 3.0);
-        let near = Neighbourhoods::gather(&samples, &groups, &all, reach, scale).unwrap();
-        let (mut hits, mut among, mut none) = (0, 0, 0);
-        let (mut local, mut bvh) = (Prober::new(&all, 1.0, scale), Prober::new(&all, 1.0, scale));
-        for (s, &g) in samples.iter().zip(&groups) {
-            let list = near.of(g);
-            let got = local.hits(s, list, reach);
-            let want = bvh.hits(s, None, reach);
-            let bits = |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
-            assert_eq!(bits(got), bits(want), "sample at {:?}", s.position);
-            hits += want.iter().flatten().count();
-            if list.is_some() {
-                if local.reachable.is_empty() {
-                    none += 1;
-                } else if local.reachable.len() <= AMONG_LIMIT {
-                    among += 1;
+        // Neighbourhoods by cell, and by tile of one large triangle.
+        let (texels, on_one, one) = on_one_triangle(&samples);
+        let tiled = Groups::tiled(&on_one, &texels, &one);
+        for (samples, groups) in [
+            (samples.clone(), Groups::per_triangle(&cells)),
+            (on_one, tiled),
+        ] {
+            let near = Neighbourhoods::gather(&samples, &groups, &all, reach, scale).unwrap();
+            let (mut hits, mut among, mut none) = (0, 0, 0);
+            let (mut local, mut bvh) =
+                (Prober::new(&all, 1.0, scale), Prober::new(&all, 1.0, scale));
+            for (s, &g) in samples.iter().zip(&groups.of) {
+                let list = near.of(g);
+                let got = local.hits(s, list, reach);
+                let want = bvh.hits(s, None, reach);
+                let bits =
+                    |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
+                assert_eq!(bits(got), bits(want), "sample at {:?}", s.position);
+                hits += want.iter().flatten().count();
+                if list.is_some() {
+                    if local.reachable.is_empty() {
+                        none += 1;
+                    } else if local.reachable.len() <= AMONG_LIMIT {
+                        among += 1;
+                    }
                 }
             }
+            // Every path was taken, and probes met things.
+            assert!(
+                hits > 200 && among > 500 && none > 500,
+                "{hits} {among} {none}"
+            );
         }
-        // Every path was taken, and probes met things.
-        assert!(
-            hits > 200 && among > 500 && none > 500,
-            "{hits} {among} {none}"
-        );
     }
 
     /// A closed cube of half-side `h` at the origin, wound to face outwards.
@@ -626,6 +793,7 @@ mod validity_test {
         );
         // One group for the whole floor: more than NEAR_LIMIT triangles near it.
         let one = vec![0; samples.len()];
+        let one = Groups::per_triangle(&one);
         let near = Neighbourhoods::gather(&samples, &one, &all, 0.1, 3.0).unwrap();
         assert!(near.of(0).is_none());
         // Without box queries there are no neighbourhoods at all.

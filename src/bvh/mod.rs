@@ -13,7 +13,7 @@ pub mod offset;
 pub mod triangle;
 pub mod wide;
 
-use glam::{Vec3, Vec3A};
+use glam::{Vec3, Vec3A, Vec4};
 use obvhs::{
     BvhBuildParams, aabb::Aabb, bvh2::Bvh2, bvh2::reinsertion::ReinsertionOptimizer, cwbvh::CwBvh,
     ploc::PlocBuilder, ray::Ray, triangle::Triangle,
@@ -22,7 +22,7 @@ use rayon::prelude::*;
 use std::time::Duration;
 
 pub use offset::offset_ray_origin;
-pub use triangle::WatertightRay;
+pub use triangle::{WatertightRay, WatertightRays4};
 
 /// Which node layout to build.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -591,6 +591,39 @@ impl Occluders {
         }
         best.map(|(t, i)| (t / self.space, i))
     }
+
+    /// [`closest_among`](Self::closest_among) for four rays from one origin (validity's
+    /// probes), each triangle tested against all four at once: the same answers.
+    pub fn closest_among4(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3; 4],
+        tmax: f32,
+        among: &[u32],
+    ) -> [Option<(f32, usize)>; 4] {
+        let (o, tm) = (origin * self.space, tmax * self.space);
+        let rays = dirs.map(|d| WatertightRay::new(o.into(), d.into(), tm));
+        let four = WatertightRays4::new(&rays);
+        let mut bound = Vec4::splat(tm);
+        let mut best = [u32::MAX; 4];
+        for &i in among {
+            let t = &self.tris[i as usize];
+            let d = four.intersect(t[0], t[1], t[2]);
+            let nearer = d.cmplt(bound);
+            if nearer.any() {
+                bound = Vec4::select(nearer, d, bound);
+                let m = nearer.bitmask();
+                for (k, b) in best.iter_mut().enumerate() {
+                    if m & (1 << k) != 0 {
+                        *b = i;
+                    }
+                }
+            }
+        }
+        std::array::from_fn(|k| {
+            (best[k] != u32::MAX).then(|| (bound[k] / self.space, best[k] as usize))
+        })
+    }
 }
 
 impl Occluders {
@@ -931,6 +964,36 @@ mod bvh_test {
             }
         }
         assert!(hits > 1000, "{hits}");
+    }
+
+    /// Four rays from one origin searched together name what each searched alone names.
+    #[test]
+    fn the_four_ray_search_is_four_searches() {
+        let mut r = crate::lights::unit_stream(18);
+        let tris = stacked_quads(200, &mut r);
+        let occ = Occluders::build(&tris, Layout::Wide, BuildQuality::Medium);
+        let every: Vec<u32> = (0..occ.tris.len() as u32).collect();
+        let mut hits = 0;
+        for k in 0..3000 {
+            let o = Vec3::new(r() * 2.0 - 1.0, 0.0, r() * 2.0 - 1.0);
+            let dirs = [0; 4].map(|_| Vec3::new(r() - 0.5, 2.0, r() - 0.5).normalize());
+            // Every third case on a subset, so the list's order and gaps matter.
+            let among: Vec<u32> = every
+                .iter()
+                .copied()
+                .filter(|i| k % 3 != 0 || i % 2 == 0)
+                .collect();
+            let four = occ.closest_among4(o, &dirs, 1.5, &among);
+            for j in 0..4 {
+                let one = occ.closest_among(o, dirs[j], 1.5, &among);
+                assert_eq!(
+                    four[j].map(|h| (h.0.to_bits(), h.1)),
+                    one.map(|h| (h.0.to_bits(), h.1))
+                );
+                hits += one.is_some() as u32;
+            }
+        }
+        assert!(hits > 3000, "{hits}");
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! tests; a ray through a shared edge then counts as a hit on both triangles, which is the
 //! conservative answer for an occlusion query.
 
-use glam::Vec3A;
+use glam::{Vec3A, Vec4};
 
 /// A ray transformed once into the shear space of the watertight test.
 ///
@@ -103,6 +103,87 @@ impl WatertightRay {
     }
 }
 
+/// The watertight test four lanes at once, from each lane's sheared vertex coordinates (`x[k]`,
+/// `y[k]` for vertex k; `z` computed only if some lane may hit): [`WatertightRay::intersect`]'s
+/// steps in its order, so each lane is that function's answer bit for bit (∞ for a miss). Used
+/// for four triangles against one ray (the 4-wide BVH's leaves) and one triangle against four
+/// rays ([`WatertightRays4`]).
+#[inline(always)]
+pub(crate) fn intersect_lanes(
+    x: [Vec4; 3],
+    y: [Vec4; 3],
+    z: impl FnOnce() -> [Vec4; 3],
+    tmax: Vec4,
+) -> Vec4 {
+    let ([ax, bx, cx], [ay, by, cy]) = (x, y);
+    let u = cx * by - cy * bx;
+    let v = ax * cy - ay * cx;
+    let w = bx * ay - by * ax;
+    let zero = Vec4::ZERO;
+    let mixed = (u.cmplt(zero) | v.cmplt(zero) | w.cmplt(zero))
+        & (u.cmpgt(zero) | v.cmpgt(zero) | w.cmpgt(zero));
+    if mixed.all() {
+        // The common case: every lane passes outside its triangle.
+        return Vec4::INFINITY;
+    }
+    let det = u + v + w;
+    let [az, bz, cz] = z();
+    let t = u * az + v * bz + w * cz;
+    let flip = det.cmplt(zero);
+    let (det, t) = (Vec4::select(flip, -det, det), Vec4::select(flip, -t, t));
+    let miss = mixed | det.cmpeq(zero) | t.cmple(zero) | t.cmpge(tmax * det);
+    Vec4::select(miss, Vec4::INFINITY, t / det)
+}
+
+/// Four rays from one origin (validity's probes), each sheared its own way, tested against one
+/// triangle at a time: lane r is ray r.
+pub struct WatertightRays4 {
+    origin: Vec3A,
+    /// `rows[r][axis]`, lane by lane: row_x, row_y, row_z of each ray.
+    rows: [[Vec4; 3]; 3],
+    tmax: Vec4,
+}
+
+impl WatertightRays4 {
+    /// `rays` must share their origin.
+    pub fn new(rays: &[WatertightRay; 4]) -> Self {
+        let lanes = |f: &dyn Fn(&WatertightRay) -> Vec3A| {
+            let r = rays.map(|r| f(&r));
+            [
+                Vec4::new(r[0].x, r[1].x, r[2].x, r[3].x),
+                Vec4::new(r[0].y, r[1].y, r[2].y, r[3].y),
+                Vec4::new(r[0].z, r[1].z, r[2].z, r[3].z),
+            ]
+        };
+        debug_assert!(rays.iter().all(|r| r.origin == rays[0].origin));
+        WatertightRays4 {
+            origin: rays[0].origin,
+            rows: [
+                lanes(&|r| r.row_x),
+                lanes(&|r| r.row_y),
+                lanes(&|r| r.row_z),
+            ],
+            tmax: Vec4::new(rays[0].tmax, rays[1].tmax, rays[2].tmax, rays[3].tmax),
+        }
+    }
+
+    /// Each ray's distance to the triangle (∞ for a miss), as [`WatertightRay::intersect`].
+    #[inline]
+    pub fn intersect(&self, v0: Vec3A, v1: Vec3A, v2: Vec3A) -> Vec4 {
+        let p = [v0 - self.origin, v1 - self.origin, v2 - self.origin];
+        let dot = |p: Vec3A, r: &[Vec4; 3]| {
+            Vec4::splat(p.x) * r[0] + Vec4::splat(p.y) * r[1] + Vec4::splat(p.z) * r[2]
+        };
+        let [rx, ry, rz] = &self.rows;
+        intersect_lanes(
+            p.map(|p| dot(p, rx)),
+            p.map(|p| dot(p, ry)),
+            || p.map(|p| dot(p, rz)),
+            self.tmax,
+        )
+    }
+}
+
 #[cfg(test)]
 mod triangle_test {
     use super::*;
@@ -188,6 +269,42 @@ mod triangle_test {
             hits += a.is_finite() as u32;
         }
         assert!(hits > 500, "the case must exercise hits, got {hits}");
+    }
+
+    /// Four rays from one origin against one triangle: each lane is the one-ray test's answer
+    /// bit for bit, with axis-aligned rays among them (their shear differs from their lane
+    /// neighbours').
+    #[test]
+    fn four_rays_at_once_answer_what_each_alone_answers() {
+        let mut unit = crate::lights::unit_stream(9);
+        let mut r = || unit() * 2.0 - 1.0;
+        let mut hits = 0;
+        for k in 0..50_000 {
+            let o = vec3a(r(), r(), r()) * 2.0;
+            let v = [
+                vec3a(r(), r(), r()),
+                vec3a(r(), r(), r()),
+                vec3a(r(), r(), r()),
+            ];
+            let rays: [WatertightRay; 4] = std::array::from_fn(|j| {
+                let d = if (k + j) % 7 == 0 {
+                    [Vec3A::X, Vec3A::NEG_Y, Vec3A::Z][j % 3]
+                } else {
+                    // Towards the triangle, jittered: most lanes hit or graze it.
+                    (v[0] + v[1] + v[2]) / 3.0 - o + vec3a(r(), r(), r()) * 0.4
+                };
+                WatertightRay::new(o, d.normalize(), 1.0 + 4.0 * r().abs())
+            });
+            let four = WatertightRays4::new(&rays)
+                .intersect(v[0], v[1], v[2])
+                .to_array();
+            for j in 0..4 {
+                let one = rays[j].intersect(v[0], v[1], v[2]);
+                assert_eq!(four[j].to_bits(), one.to_bits(), "case {k} lane {j}");
+                hits += one.is_finite() as u32;
+            }
+        }
+        assert!(hits > 20_000, "the case must exercise hits, got {hits}");
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! watertight triangle test then decides.
 
 use super::WatertightRay;
+use super::triangle::intersect_lanes;
 use glam::{Vec3A, Vec4};
 use obvhs::bvh2::Bvh2;
 
@@ -130,28 +131,15 @@ impl LeafRay {
             let v = &l.v[k];
             [v[0] - self.o[0], v[1] - self.o[1], v[2] - self.o[2]]
         };
-        let (a, b, c) = (rel(0), rel(1), rel(2));
+        let p = [rel(0), rel(1), rel(2)];
         let dot = |p: &[Vec4; 3], r: &[Vec4; 3]| p[0] * r[0] + p[1] * r[1] + p[2] * r[2];
         let [rx, ry, rz] = &self.rows;
-        let (ax, ay) = (dot(&a, rx), dot(&a, ry));
-        let (bx, by) = (dot(&b, rx), dot(&b, ry));
-        let (cx, cy) = (dot(&c, rx), dot(&c, ry));
-        let u = cx * by - cy * bx;
-        let v = ax * cy - ay * cx;
-        let w = bx * ay - by * ax;
-        let zero = Vec4::ZERO;
-        let mixed = (u.cmplt(zero) | v.cmplt(zero) | w.cmplt(zero))
-            & (u.cmpgt(zero) | v.cmpgt(zero) | w.cmpgt(zero));
-        if mixed.all() {
-            // The common case: the ray passes outside all four.
-            return Vec4::INFINITY;
-        }
-        let det = u + v + w;
-        let t = u * dot(&a, rz) + v * dot(&b, rz) + w * dot(&c, rz);
-        let flip = det.cmplt(zero);
-        let (det, t) = (Vec4::select(flip, -det, det), Vec4::select(flip, -t, t));
-        let miss = mixed | det.cmpeq(zero) | t.cmple(zero) | t.cmpge(self.tmax * det);
-        Vec4::select(miss, Vec4::INFINITY, t / det)
+        intersect_lanes(
+            p.each_ref().map(|p| dot(p, rx)),
+            p.each_ref().map(|p| dot(p, ry)),
+            || p.each_ref().map(|p| dot(p, rz)),
+            self.tmax,
+        )
     }
 }
 
@@ -299,7 +287,13 @@ impl Wide {
                     m += 1;
                 } else {
                     let (at, count) = leaf(c, &mut order, &mut leaves);
-                    Self::fill(&mut nodes[dst as usize], lane, src[c as usize].aabb, count, at);
+                    Self::fill(
+                        &mut nodes[dst as usize],
+                        lane,
+                        src[c as usize].aabb,
+                        count,
+                        at,
+                    );
                 }
             }
             work.extend(inner[..m].iter().rev());
