@@ -91,6 +91,11 @@ pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
     if job.overrides.texel_density.is_none() && scene.texel_density.is_none() {
         fit_density(&mut scene, &mut settings);
     }
+    if job.overrides.bvh_quality.is_none() {
+        let rays = rays_estimate(&scene, &settings, scene.lights.len());
+        settings.bvh_quality =
+            crate::bvh::build_quality(rays, scene.triangle_count(), settings.bvh_quality);
+    }
     Ok((scene, settings, sha))
 }
 
@@ -281,10 +286,16 @@ pub fn probe_bvh(p: &Prepared) -> Occluders {
 /// a level with several times more triangles than its lightmap has samples skips the 4-wide
 /// collapse.
 pub fn cpu_layout(p: &Prepared) -> crate::bvh::Layout {
-    let d = p.settings.texel_density as f64;
-    let samples = p.scene.baked_area(p.settings.texel_density) * d * d * p.settings.samples as f64;
-    let per_sample = crate::validity::PROBES as f64 + p.plan.light_data.len() as f64;
-    crate::bvh::cpu_layout(samples * per_sample, p.scene.triangle_count())
+    let rays = rays_estimate(&p.scene, &p.settings, p.plan.light_data.len());
+    crate::bvh::cpu_layout(rays, p.scene.triangle_count())
+}
+
+/// About how many rays a bake traces: each sample's validity probes and a shadow ray per light
+/// (samples from the lightmapped area and the settings).
+fn rays_estimate(scene: &Scene, settings: &Settings, lights: usize) -> f64 {
+    let d = settings.texel_density as f64;
+    let samples = scene.baked_area(settings.texel_density) * d * d * settings.samples as f64;
+    samples * (crate::validity::PROBES as f64 + lights as f64)
 }
 
 /// The backend's occluder BVH, or `None` where the probe BVH ([`probe_bvh`]) is it: the same

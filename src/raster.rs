@@ -231,8 +231,7 @@ fn covered_texels(
     }
 }
 
-/// Rows of a triangle's bounding box rasterised as one piece of work (large triangles split
-/// so both cores share them).
+/// Rows of a page rasterised as one piece of work ([`texel_pairs`]).
 const BAND_ROWS: u32 = 16;
 
 /// Generate the samples of every covered texel of the atlas.
@@ -264,32 +263,7 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
             })
         })
         .collect();
-    // (texel key, triangle) pairs, sorted: texels in page/row/column order, candidates in
-    // triangle order. Work comes in bands of rows of each triangle.
-    let bands: Vec<(u32, u32)> = tris
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(ti, t)| {
-            let (_, rows) = texel_box(&t.uv, size);
-            rows.step_by(BAND_ROWS as usize)
-                .map(move |y| (ti as u32, y))
-        })
-        .collect();
-    let mut pairs: Vec<(u64, u32)> = bands
-        .par_chunks(1024)
-        .map(|bands| {
-            let mut out = Vec::new();
-            for &(ti, y0) in bands {
-                let t = &tris[ti as usize];
-                covered_texels(&t.uv, size, y0..y0 + BAND_ROWS, |x, y| {
-                    out.push((key(t.page, x, y), ti))
-                });
-            }
-            out
-        })
-        .collect::<Vec<_>>()
-        .concat();
-    pairs.par_sort_unstable();
+    let pairs = texel_pairs(&tris, size);
 
     // Group runs of equal texel keys.
     let mut groups = Vec::new();
@@ -403,6 +377,72 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         origins,
         triangles,
     }
+}
+
+/// Every (texel key, triangle) pair where the triangle overlaps the texel, sorted by key and
+/// then triangle: texels in page/row/column order, each texel's candidates in triangle order.
+/// The pages are cut into bands of [`BAND_ROWS`] rows (the unit of work: large triangles span
+/// many, so both cores share them); each band lists its triangles in order, makes its pairs,
+/// and orders them with one counting sort on the texel within the band (stable, so a texel's
+/// candidates keep the triangles' order). The bands, in order, are then the whole sorted list —
+/// no comparison sort (which was 40 % of a 622k-triangle raster).
+fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
+    let per_page = size.div_ceil(BAND_ROWS) as usize;
+    let bands_of = |t: &UvTri| {
+        let (_, rows) = texel_box(&t.uv, size);
+        let base = t.page as usize * per_page;
+        base + (rows.start / BAND_ROWS) as usize..base + rows.end.div_ceil(BAND_ROWS) as usize
+    };
+    let bands = tris.iter().map(|t| bands_of(t).end).max().unwrap_or(0);
+    // Each band's triangles, in triangle order (a counting pass, then a fill).
+    let mut start = vec![0u32; bands + 1];
+    for t in tris {
+        for b in bands_of(t) {
+            start[b + 1] += 1;
+        }
+    }
+    for b in 0..bands {
+        start[b + 1] += start[b];
+    }
+    let mut at = start.clone();
+    let mut members = vec![0u32; start[bands] as usize];
+    for (ti, t) in tris.iter().enumerate() {
+        for b in bands_of(t) {
+            members[at[b] as usize] = ti as u32;
+            at[b] += 1;
+        }
+    }
+    let band_texels = (BAND_ROWS * size) as usize;
+    (0..bands)
+        .into_par_iter()
+        .map_init(
+            || (Vec::new(), vec![0u32; band_texels + 1]),
+            |(local, count), b| {
+                let (page, y0) = ((b / per_page) as u32, (b % per_page) as u32 * BAND_ROWS);
+                local.clear();
+                for &ti in &members[start[b] as usize..start[b + 1] as usize] {
+                    covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
+                        local.push(((y - y0) * size + x, ti))
+                    });
+                }
+                count.fill(0);
+                for &(k, _) in local.iter() {
+                    count[k as usize + 1] += 1;
+                }
+                for k in 0..band_texels {
+                    count[k + 1] += count[k];
+                }
+                let mut out = vec![(0u64, 0u32); local.len()];
+                for &(k, ti) in local.iter() {
+                    let slot = &mut count[k as usize];
+                    out[*slot as usize] = (key(page, k % size, y0 + k / size), ti);
+                    *slot += 1;
+                }
+                out
+            },
+        )
+        .collect::<Vec<_>>()
+        .concat()
 }
 
 fn key(page: u32, x: u32, y: u32) -> u64 {
@@ -539,6 +579,37 @@ mod raster_test {
             assert_eq!(got, want, "{t:?}");
             assert!(!got.is_empty());
         }
+    }
+
+    /// The banded, counting-sorted pairs are every triangle's covered texels (whole rows at
+    /// once), sorted by texel and then triangle — across pages, bands and band edges.
+    #[test]
+    fn texel_pairs_are_the_covered_texels_sorted() {
+        let mut r = crate::lights::unit_stream(5);
+        let size = 100; // not a multiple of BAND_ROWS: the last band is short
+        let tris: Vec<UvTri> = (0..400)
+            .map(|k| {
+                let c = Vec2::new(r(), r()) * size as f32;
+                let span = [0.3, 3.0, 20.0, 120.0][k % 4];
+                let mut v = || c + (Vec2::new(r(), r()) - 0.5) * span;
+                UvTri {
+                    uv: [v(), v(), v()],
+                    page: (k % 3) as u32,
+                    atlas_instance: 0,
+                    tri: k as u32,
+                }
+            })
+            .collect();
+        let mut want = Vec::new();
+        for (ti, t) in tris.iter().enumerate() {
+            covered_texels(&t.uv, size, 0..size, |x, y| {
+                want.push((key(t.page, x, y), ti as u32))
+            });
+        }
+        want.sort_unstable();
+        assert!(want.len() > 10_000, "{}", want.len());
+        assert_eq!(texel_pairs(&tris, size), want);
+        assert!(texel_pairs(&[], size).is_empty());
     }
 
     #[test]

@@ -214,6 +214,7 @@ fn box_on_floor_umbra_is_exact_geometry() {
     s.write_gltf(&path);
     let p = lumel::pipeline::prepare(&job(&path, &d)).unwrap();
     assert_eq!(lumel::pipeline::cpu_layout(&p), lumel::bvh::Layout::Wide);
+    assert_eq!(p.settings.bvh_quality, lumel::bvh::BuildQuality::Medium);
     for r in bake_each(&job(&path, &d)) {
         assert!(r.counters.shadow_rays > 0);
         let (mut dark, mut lit, mut wrong) = (0, 0, 0);
@@ -236,7 +237,8 @@ fn box_on_floor_umbra_is_exact_geometry() {
 
 /// The same box on the floor, both finely tessellated (5,600 triangles for ≈ 3,000 texels):
 /// too few rays per triangle for the 4-wide tree's collapse to pay, so validity and shadows run
-/// on the binary tree — with the same exact umbra (the coarse box above runs on the 4-wide tree).
+/// on the binary tree, built with the fastest preset (a named `--bvh` is kept) — with the same
+/// exact umbra (the coarse box above runs on the 4-wide tree, medium build).
 #[test]
 fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
     let d = tmpdir("box_fine");
@@ -252,6 +254,14 @@ fn finely_tessellated_box_on_floor_uses_the_binary_tree_and_stays_exact() {
     let p = lumel::pipeline::prepare(&j).unwrap();
     assert_eq!(p.scene.triangle_count(), 2 * 400 + 12 * 400);
     assert_eq!(lumel::pipeline::cpu_layout(&p), lumel::bvh::Layout::Binary);
+    assert_eq!(p.settings.bvh_quality, lumel::bvh::BuildQuality::Fastest);
+    let mut named = job(&path, &d);
+    named.overrides.bvh_quality = Some(lumel::bvh::BuildQuality::Medium);
+    let q = lumel::pipeline::prepare(&named)
+        .unwrap()
+        .settings
+        .bvh_quality;
+    assert_eq!(q, lumel::bvh::BuildQuality::Medium);
     for r in bake_each(&j) {
         let (mut dark, mut lit, mut wrong, mut under, mut deep) = (0, 0, 0, 0, 0);
         for (t, v) in r.texels.iter().zip(&r.values) {

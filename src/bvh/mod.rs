@@ -58,6 +58,26 @@ pub fn cpu_layout(rays: f64, triangles: usize) -> Layout {
     }
 }
 
+/// Rays per triangle below which a bake builds its BVH with the fastest preset, whatever its
+/// quality preset says (a BVH quality named with `--bvh` or in `lumel.toml` is kept): the tree's
+/// quality only changes how fast rays find their answer, never the answer, and with few rays
+/// per triangle the build is most of the BVH's cost. Measured (`bench_scaling --only triangles
+/// --bvh fastest|medium`, three interleaved runs): the room subdivided to 622k triangles, ≈ 2.3
+/// rays per triangle, bakes in 0.44 s with the fastest build against 0.52 s with the medium
+/// (BVH 0.22 against 0.30 s; validity and shading no slower); at 9.7k triangles (≈ 140 rays per
+/// triangle) the medium tree's shading is faster (0.020–0.027 s against 0.027–0.041 s).
+pub const QUICK_BUILD_RAYS_PER_TRIANGLE: f64 = 4.0;
+
+/// The build preset for a bake that traces about `rays` rays through `triangles` triangles
+/// and asks for `preset` without naming it.
+pub fn build_quality(rays: f64, triangles: usize, preset: BuildQuality) -> BuildQuality {
+    if rays < QUICK_BUILD_RAYS_PER_TRIANGLE * triangles as f64 {
+        BuildQuality::Fastest
+    } else {
+        preset
+    }
+}
+
 /// obvhs build presets, from fastest to build to fastest to trace.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -1043,6 +1063,17 @@ mod bvh_test {
             assert_eq!(geometry(&bin, c), g);
         }
         assert!(hits > 1000, "{hits}");
+    }
+
+    #[test]
+    fn a_bake_with_few_rays_per_triangle_builds_fast() {
+        let m = BuildQuality::Medium;
+        assert_eq!(build_quality(3.9 * 1000.0, 1000, m), BuildQuality::Fastest);
+        assert_eq!(build_quality(4.0 * 1000.0, 1000, m), m);
+        assert_eq!(
+            build_quality(0.0, 0, BuildQuality::Slow),
+            BuildQuality::Slow
+        );
     }
 
     #[test]
