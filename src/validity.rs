@@ -165,19 +165,20 @@ const TILE_SHIFT: u32 = 4;
 /// gathered, so rounding never loses one the probes would meet.
 const REACH_MARGIN: f32 = 1.01;
 
-/// For each rasterised triangle, every triangle of the level a probe from one of its samples
-/// can reach — unless there are more than [`NEAR_LIMIT`] (the triangle is crowded) or it has
-/// fewer than [`MIN_SAMPLES`] samples. A hit within reach lies within reach of its probe's
-/// origin, so its triangle's box meets the box of the rasterised triangle's probe origins grown
-/// by the reach; and every probe leaves into the half-space above its face, so where the
-/// samples share one face normal, a triangle wholly below the lowest origin is out of reach
-/// too ([`Occluders::retain_above`]).
+/// For each group of samples ([`Groups`]: a rasterised triangle's, or one tile's of a large
+/// one), every triangle of the level a probe from one of its samples can reach — unless there
+/// are more than [`NEAR_LIMIT`] (the group is crowded) or its triangle has fewer than
+/// [`MIN_SAMPLES`] samples. A hit within reach lies within reach of its probe's origin, so its
+/// triangle's box meets the box of the group's probe origins grown by the reach; and every
+/// probe leaves into the half-space above its face, so where the samples share one face
+/// normal, a triangle wholly below the lowest origin is out of reach too
+/// ([`Occluders::retain_above`]).
 struct Neighbourhoods {
-    /// Triangle `f`'s neighbours are `list[start[f]..start[f + 1]]`.
+    /// Group `f`'s neighbours are `list[start[f]..start[f + 1]]`.
     list: Vec<u32>,
-    /// For each entry of `list`, its box and its top along the face normal its rasterised
-    /// triangle's samples share ([`Occluders::reach_of`]): each sample's filter then costs a box
-    /// test and a comparison per neighbour.
+    /// For each entry of `list`, its box and its top along the face normal its group's samples
+    /// share ([`Occluders::reach_of`]): each sample's filter then costs a box test and a
+    /// comparison per neighbour.
     reach: Vec<Reach>,
     start: Vec<u32>,
     crowded: Vec<bool>,
@@ -266,7 +267,7 @@ impl Groups {
     }
 }
 
-/// What gathering knows of one triangle's samples: the box of their probe origins, how many,
+/// What gathering knows of one group's samples: the box of their probe origins, how many,
 /// and — where they all share one face normal `up` — the lowest origin along it: a probe can
 /// only meet triangles with a vertex above that level.
 #[derive(Clone, Copy)]
@@ -376,8 +377,8 @@ impl Neighbourhoods {
         Some(near)
     }
 
-    fn of(&self, face: u32) -> Option<Near<'_>> {
-        let f = face as usize;
+    fn of(&self, group: u32) -> Option<Near<'_>> {
+        let f = group as usize;
         let run = self.start[f] as usize..self.start[f + 1] as usize;
         (!self.crowded[f]).then(|| (&self.list[run.clone()], &self.reach[run]))
     }
