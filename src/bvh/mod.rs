@@ -227,10 +227,10 @@ impl Occluders {
         }
         let mut kept = None;
         let mut wide_slots = None;
-        let (mut tree, order) = match layout {
+        let (tree, order) = match layout {
             Layout::Wide => {
                 let b = ploc_bvh2(&input, params);
-                let (w, slots) = wide::Wide::collapse(&b);
+                let (w, slots) = wide::Wide::collapse(&b, &input);
                 let order = slots
                     .iter()
                     .map(|&s| b.primitive_indices[s as usize])
@@ -267,16 +267,13 @@ impl Occluders {
                 (Tree::Binary(b), order)
             }
         };
-        let tris: Vec<[Vec3A; 3]> = order
+        let tris = order
             .par_iter()
             .map(|&i| {
                 let t = &input[i as usize];
                 [t.v0, t.v1, t.v2]
             })
             .collect();
-        if let Tree::Wide(w) = &mut tree {
-            w.pack(&tris);
-        }
         let boxes = match (&tree, kept) {
             _ if !box_queries => None,
             (Tree::Cw(_), Some(bvh)) => {

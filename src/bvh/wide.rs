@@ -15,7 +15,7 @@
 use super::WatertightRay;
 use super::triangle::intersect_lanes;
 use glam::{Vec3A, Vec4};
-use obvhs::bvh2::Bvh2;
+use obvhs::{bvh2::Bvh2, triangle::Triangle};
 
 /// An unused lane.
 const NONE: u32 = u32::MAX;
@@ -187,9 +187,19 @@ impl<T: Copy> Stack<T> {
 }
 
 impl Wide {
-    /// Collapse `bvh`; also returns the new triangle order: entry k is the binary tree's
-    /// primitive slot that becomes triangle k.
-    pub fn collapse(bvh: &Bvh2) -> (Self, Vec<u32>) {
+    /// Collapse `bvh`, built over `tris`; also returns the new triangle order: entry k is the
+    /// binary tree's primitive slot that becomes triangle k (the leaves hold their copies).
+    pub fn collapse(bvh: &Bvh2, tris: &[Triangle]) -> (Self, Vec<u32>) {
+        let (mut wide, order) = Self::collapse_nodes(bvh);
+        wide.pack(|k| {
+            let t = &tris[bvh.primitive_indices[order[k] as usize] as usize];
+            [t.v0, t.v1, t.v2]
+        });
+        (wide, order)
+    }
+
+    /// The nodes and leaf runs of [`collapse`](Self::collapse); the leaves' triangles unset.
+    fn collapse_nodes(bvh: &Bvh2) -> (Self, Vec<u32>) {
         let src = &bvh.nodes;
         let mut nodes = vec![EMPTY_NODE];
         let mut leaves = Vec::new();
@@ -301,14 +311,14 @@ impl Wide {
         (Wide { nodes, leaves }, order)
     }
 
-    /// Copy the triangles into the leaves; `tris` in the order [`collapse`](Self::collapse)
-    /// returned (a leaf's `first` indexes it).
-    pub fn pack(&mut self, tris: &[[Vec3A; 3]]) {
+    /// Copy the triangles into the leaves: `tri(k)` is triangle k of the new order (a leaf's
+    /// `first` counts in it).
+    fn pack(&mut self, tri: impl Fn(usize) -> [Vec3A; 3] + Sync) {
         use rayon::prelude::*;
         self.leaves.par_iter_mut().for_each(|l| {
             let first = l.first as usize;
             for lane in 0..4 {
-                let t = &tris[first + lane.min(l.count as usize - 1)];
+                let t = tri(first + lane.min(l.count as usize - 1));
                 for (k, v) in t.iter().enumerate() {
                     for axis in 0..3 {
                         l.v[k][axis][lane] = v[axis];
@@ -434,7 +444,7 @@ impl Wide {
 mod wide_test {
     use super::*;
     use crate::bvh::WatertightRay;
-    use obvhs::{BvhBuildParams, triangle::Triangle};
+    use obvhs::BvhBuildParams;
 
     /// `bvh_test`'s random soup (triangles of size 2 over a 20-wide cube) as obvhs triangles.
     fn soup(n: usize, seed: u32) -> Vec<Triangle> {
@@ -461,7 +471,7 @@ mod wide_test {
         for n in [1, 2, 3, 4, 5, 17, 1000] {
             let tris = soup(n, n as u32);
             let b = bvh2(&tris);
-            let (w, order) = Wide::collapse(&b);
+            let (w, order) = Wide::collapse(&b, &tris);
             let mut sorted = order.clone();
             sorted.sort_unstable();
             assert_eq!(
@@ -538,13 +548,11 @@ mod wide_test {
                 tris.truncate(n);
             }
             let b = bvh2(&tris);
-            let (mut w, order) = Wide::collapse(&b);
+            let (w, order) = Wide::collapse(&b, &tris);
             let ordered: Vec<Triangle> = order
                 .iter()
                 .map(|&s| tris[b.primitive_indices[s as usize] as usize])
                 .collect();
-            let packed: Vec<[Vec3A; 3]> = ordered.iter().map(|t| [t.v0, t.v1, t.v2]).collect();
-            w.pack(&packed);
             let (mut hits, mut misses) = (0, 0);
             for k in 0..4000 {
                 let (o, dir) = if k % 2 == 0 {
@@ -633,7 +641,7 @@ mod wide_test {
                     count: count as u32,
                 }],
             };
-            w.pack(&tris);
+            w.pack(|k| tris[k]);
             let wr = WatertightRay::new(o, dir, 6.0 * r().abs());
             let lanes = LeafRay::new(&wr).distances(&w.leaves[0]).to_array();
             for (lane, d) in lanes.iter().enumerate() {
@@ -660,9 +668,8 @@ mod wide_test {
 
     #[test]
     fn an_empty_tree_meets_nothing() {
-        let (mut w, order) = Wide::collapse(&Bvh2::default());
+        let (w, order) = Wide::collapse(&Bvh2::default(), &[]);
         assert!(order.is_empty());
-        w.pack(&[]);
         let wr = WatertightRay::new(Vec3A::ZERO, Vec3A::Y, 1.0);
         assert!(w.occluded(&wr, Vec3A::Y).is_none());
         assert!(w.closest(&wr, Vec3A::Y, 1.0).is_none());
