@@ -499,6 +499,7 @@ pub fn stem_of(path: &Path) -> String {
 /// Bake one level and write its outputs atomically.
 pub fn run(job: &Job) -> Result<Report> {
     let total = Instant::now();
+    let _probe = (job.backend == BackendChoice::Auto).then(crate::bake::gpu::HardwareProbe::start);
     let mut p = prepare(job)?;
     let baked = bake_prepared(&mut p, job.backend, job.progress)?;
     let mut t = Instant::now();

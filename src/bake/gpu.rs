@@ -91,12 +91,43 @@ fn adapters() -> Vec<wgpu::Adapter> {
     a
 }
 
+/// [`GpuBackend::hardware_available`] answered on a thread of its own while the level loads
+/// (the load is mostly one thread; the second core would idle). Dropping it waits for the
+/// thread, so the process never exits while a driver is being enumerated.
+pub struct HardwareProbe(Option<std::thread::JoinHandle<()>>);
+
+impl HardwareProbe {
+    pub fn start() -> Self {
+        let h = std::thread::Builder::new()
+            .name("lumel-gpu-probe".into())
+            .spawn(|| {
+                GpuBackend::hardware_available();
+            });
+        // No thread to be had: `hardware_available` answers in line when asked.
+        HardwareProbe(h.ok())
+    }
+}
+
+impl Drop for HardwareProbe {
+    fn drop(&mut self) {
+        if let Some(h) = self.0.take() {
+            let _ = h.join();
+        }
+    }
+}
+
 impl GpuBackend {
-    /// Is there a hardware GPU (not a software rasteriser)? `--backend auto` asks this.
+    /// Is there a hardware GPU (not a software rasteriser)? `--backend auto` asks this. Asked
+    /// once per process: the driver enumeration (tens of ms, loading each driver) is not repeated
+    /// per level, and a [`HardwareProbe`] started early has usually answered by the time a level
+    /// is loaded.
     pub fn hardware_available() -> bool {
-        adapters()
-            .iter()
-            .any(|a| rank(a.get_info().device_type) >= 2)
+        static HARDWARE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *HARDWARE.get_or_init(|| {
+            adapters()
+                .iter()
+                .any(|a| rank(a.get_info().device_type) >= 2)
+        })
     }
 
     /// The best adapter; `allow_software` admits CPU adapters such as lavapipe.
