@@ -10,7 +10,7 @@
 //! reach two texels, so only geometry that matters at the lightmap's resolution counts.
 //! Cost on zdm2 (28.5 M samples): see README, "Performance".
 
-use crate::bvh::{NO_OCCLUDER, Occluders, Reach, offset_ray_origin};
+use crate::bvh::{NO_OCCLUDER, Occluders, Reach, offset_ray_origin, wide::Entry};
 use crate::lights::{hash_to_unit, orthonormal_basis, sin_cos_turns};
 use crate::raster::{Sample, Samples, Texel};
 use glam::Vec3;
@@ -79,7 +79,7 @@ impl<'a> Prober<'a> {
     fn hits(
         &mut self,
         s: &Sample,
-        near: Option<Near>,
+        local: Local,
         reach: f32,
     ) -> [Option<(f32, bool)>; PROBES as usize] {
         let all = self.all;
@@ -87,7 +87,7 @@ impl<'a> Prober<'a> {
         let origin = offset_ray_origin(Vec3::from(s.position), ng, self.scene_scale);
         // Every probe leaves into the half-space above the face (70° from its normal at most),
         // so only triangles with a vertex above it and within reach can be met.
-        let among = near.and_then(|(near, data)| {
+        let among = local.near.and_then(|(near, data)| {
             let reach = reach * REACH_MARGIN;
             all.reachable_in(origin, ng, reach, near, data, &mut self.reachable);
             (self.reachable.len() <= AMONG_LIMIT).then_some(&self.reachable[..])
@@ -99,7 +99,7 @@ impl<'a> Prober<'a> {
         let hits = match among {
             Some(tris) => all.closest_among4(origin, &dirs, reach, tris),
             None => std::array::from_fn(|k| {
-                all.closest_cached(origin, dirs[k], reach, &mut self.cache[k])
+                all.closest_cached(origin, dirs[k], reach, &mut self.cache[k], local.entry)
             }),
         };
         std::array::from_fn(|k| {
@@ -111,8 +111,8 @@ impl<'a> Prober<'a> {
     }
 
     /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
-    fn inside(&mut self, s: &Sample, near: Option<Near>) -> bool {
-        self.hits(s, near, REACH_TEXELS * self.texel_size)
+    fn inside(&mut self, s: &Sample, local: Local) -> bool {
+        self.hits(s, local, REACH_TEXELS * self.texel_size)
             .iter()
             .any(|h| h.is_some_and(|(_, back)| back))
     }
@@ -121,8 +121,8 @@ impl<'a> Prober<'a> {
     /// SCREEN_TEXELS, is the first sample inside). The nearest hit within SCREEN_TEXELS, when it
     /// is closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes
     /// answers both, so a texel with one sample costs PROBES rays, not twice that.
-    fn screen(&mut self, s: &Sample, near: Option<Near>) -> (bool, bool) {
-        let hits = self.hits(s, near, SCREEN_TEXELS * self.texel_size);
+    fn screen(&mut self, s: &Sample, local: Local) -> (bool, bool) {
+        let hits = self.hits(s, local, SCREEN_TEXELS * self.texel_size);
         let reach = REACH_TEXELS * self.texel_size;
         let near = hits.iter().any(Option::is_some);
         let inside = hits
@@ -134,6 +134,14 @@ impl<'a> Prober<'a> {
 
 /// A sample's neighbourhood: the triangles, and what the per-sample filter needs of each.
 type Near<'a> = (&'a [u32], &'a [Reach]);
+
+/// What a sample's probes know of its group: its neighbourhood (where gathered and not
+/// crowded), and where its probes' BVH walks start (where they may take one).
+#[derive(Clone, Copy, Default)]
+struct Local<'a> {
+    near: Option<Near<'a>>,
+    entry: Option<&'a Entry>,
+}
 
 /// Hit-cache slots, one per probe, for a run of neighbouring samples.
 type Cache = [u32; PROBES as usize];
@@ -174,6 +182,17 @@ const REACH_MARGIN: f32 = 1.01;
 /// normal, a triangle wholly below the lowest origin is out of reach too
 /// ([`Occluders::retain_above`]).
 struct Neighbourhoods {
+    /// Groups `CHUNK·c ..` are chunk `c`'s: each chunk is gathered on its own, and kept as
+    /// it was built (joining the lists into one would be a serial copy of all of them).
+    chunks: Vec<Chunk>,
+}
+
+/// Groups gathered together ([`Neighbourhoods`]).
+const CHUNK: usize = 1024;
+
+/// One chunk's neighbourhoods; `f` counts from the chunk's first group.
+#[derive(Default)]
+struct Chunk {
     /// Group `f`'s neighbours are `list[start[f]..start[f + 1]]`.
     list: Vec<u32>,
     /// For each entry of `list`, its box and its top along the face normal its group's samples
@@ -182,6 +201,17 @@ struct Neighbourhoods {
     reach: Vec<Reach>,
     start: Vec<u32>,
     crowded: Vec<bool>,
+    /// Group `f`'s BVH entry is `entries[entry_of[f]]` (none: `u32::MAX`). Groups whose
+    /// samples may probe the BVH (crowded, too small to gather, or long lists) have one.
+    entries: Vec<Entry>,
+    entry_of: Vec<u32>,
+}
+
+/// What gathering made of one group: a list (in the caller's buffer), or none (crowded, or too
+/// small to be worth a query); either way perhaps an entry for its BVH probes.
+enum Gather {
+    List(Option<Entry>),
+    Crowded(Option<Entry>),
 }
 
 /// Which neighbourhood each sample's probes use: its triangle's, or on a triangle with at least
@@ -277,6 +307,9 @@ struct Gathered {
     n: u32,
     up: Option<Vec3>,
     level: f32,
+    /// Does one of the samples screen its texel (probes of [`SCREEN_TEXELS`], not
+    /// [`REACH_TEXELS`])? Only the first sample of a texel with several does.
+    screens: bool,
 }
 
 impl Gathered {
@@ -286,9 +319,11 @@ impl Gathered {
         n: 0,
         up: None,
         level: f32::INFINITY,
+        screens: false,
     };
 
-    fn add(&mut self, o: Vec3, ng: Vec3) {
+    fn add(&mut self, o: Vec3, ng: Vec3, screens: bool) {
+        self.screens |= screens;
         self.lo = self.lo.min(o);
         self.hi = self.hi.max(o);
         self.up = match (self.n, self.up) {
@@ -302,12 +337,15 @@ impl Gathered {
 }
 
 impl Neighbourhoods {
-    /// `None` where `all` has no box queries.
+    /// `None` where `all` has no box queries. A group's reach is `texel_size` times
+    /// [`SCREEN_TEXELS`] where one of its samples screens its texel, else [`REACH_TEXELS`] (one
+    /// sample per texel: no sample screens, and the queries are a third the size).
     fn gather(
         samples: &[Sample],
+        texels: &[Texel],
         groups: &Groups,
         all: &Occluders,
-        reach: f32,
+        texel_size: f32,
         scene_scale: f32,
     ) -> Option<Self> {
         if !all.has_box_queries() || groups.of.len() != samples.len() {
@@ -315,72 +353,107 @@ impl Neighbourhoods {
         }
         let faces = groups.weight.len();
         let mut boxes = vec![Gathered::EMPTY; faces];
-        for (s, &f) in samples.iter().zip(&groups.of) {
+        for (k, (s, &f)) in samples.iter().zip(&groups.of).enumerate() {
             let ng = Vec3::from(s.geo_normal);
             let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-            boxes[f as usize].add(o, ng);
+            let t = &texels[s.texel as usize];
+            boxes[f as usize].add(o, ng, t.count > 1 && t.first as usize == k);
         }
-        let lists: Vec<Option<(Vec<u32>, Vec<Reach>)>> = boxes
-            .par_iter()
-            .zip(&groups.weight)
-            .map_init(Vec::new, |out, (g, &weight)| {
-                let Gathered {
-                    lo,
-                    hi,
-                    n,
-                    up,
-                    level,
-                } = *g;
-                if n == 0 {
-                    return Some((Vec::new(), Vec::new()));
+        let chunks = boxes
+            .par_chunks(CHUNK)
+            .zip(groups.weight.par_chunks(CHUNK))
+            .map_init(Vec::new, |out, (boxes, weights)| {
+                let mut c = Chunk::default();
+                for (g, &weight) in boxes.iter().zip(weights) {
+                    c.start.push(c.list.len() as u32);
+                    let entry = match Self::group(g, weight, all, texel_size, out) {
+                        Gather::List(entry) => {
+                            c.list.extend_from_slice(out);
+                            c.reach.extend(out.iter().map(|&t| all.reach_of(t, g.up)));
+                            c.crowded.push(false);
+                            entry
+                        }
+                        Gather::Crowded(entry) => {
+                            c.crowded.push(true);
+                            entry
+                        }
+                    };
+                    c.entry_of.push(match entry {
+                        Some(e) => {
+                            c.entries.push(e);
+                            c.entries.len() as u32 - 1
+                        }
+                        None => u32::MAX,
+                    });
                 }
-                if weight < MIN_SAMPLES {
-                    return None; // a query would cost more than it saves
-                }
-                let ulps = lo.abs().max(hi.abs()).max_element() * (8.0 * f32::EPSILON);
-                let grow = Vec3::splat(reach * REACH_MARGIN + ulps);
-                let (lo, hi) = (lo - grow, hi + grow);
-                let limit = if up.is_some() {
-                    QUERY_LIMIT
-                } else {
-                    NEAR_LIMIT
-                };
-                let fits =
-                    lo.is_finite() && hi.is_finite() && all.triangles_in_box(lo, hi, limit, out);
-                if !fits {
-                    return None;
-                }
-                if let Some(up) = up {
-                    all.retain_above(up, level, out);
-                }
-                (out.len() <= NEAR_LIMIT).then(|| {
-                    let reach = out.iter().map(|&t| all.reach_of(t, up)).collect();
-                    (out.clone(), reach)
-                })
+                c.start.push(c.list.len() as u32);
+                c
             })
             .collect();
-        let mut near = Neighbourhoods {
-            list: Vec::new(),
-            reach: Vec::new(),
-            start: Vec::with_capacity(faces + 1),
-            crowded: Vec::with_capacity(faces),
-        };
-        for l in &lists {
-            near.start.push(near.list.len() as u32);
-            near.crowded.push(l.is_none());
-            if let Some((list, reach)) = l {
-                near.list.extend(list);
-                near.reach.extend(reach);
-            }
-        }
-        near.start.push(near.list.len() as u32);
-        Some(near)
+        Some(Neighbourhoods { chunks })
     }
 
-    fn of(&self, group: u32) -> Option<Near<'_>> {
-        let f = group as usize;
-        let run = self.start[f] as usize..self.start[f + 1] as usize;
-        (!self.crowded[f]).then(|| (&self.list[run.clone()], &self.reach[run]))
+    /// One group's neighbours, left in `out`, unless it is crowded or too small to gather;
+    /// with an entry for its BVH probes where some may take the BVH.
+    fn group(
+        g: &Gathered,
+        weight: u32,
+        all: &Occluders,
+        texel_size: f32,
+        out: &mut Vec<u32>,
+    ) -> Gather {
+        let Gathered {
+            lo,
+            hi,
+            n,
+            up,
+            level,
+            screens,
+        } = *g;
+        out.clear();
+        if n == 0 {
+            return Gather::List(None);
+        }
+        let ulps = lo.abs().max(hi.abs()).max_element() * (8.0 * f32::EPSILON);
+        let reach = texel_size * if screens { SCREEN_TEXELS } else { REACH_TEXELS };
+        let grow = Vec3::splat(reach * REACH_MARGIN + ulps);
+        let (lo, hi) = (lo - grow, hi + grow);
+        // Where the group's BVH probes start: far cheaper than a box query.
+        let entry = || all.entry(lo, hi);
+        if weight < MIN_SAMPLES {
+            return Gather::Crowded(entry()); // a query would cost more than it saves
+        }
+        let limit = if up.is_some() {
+            QUERY_LIMIT
+        } else {
+            NEAR_LIMIT
+        };
+        let fits = lo.is_finite() && hi.is_finite() && all.triangles_in_box(lo, hi, limit, out);
+        if !fits {
+            return Gather::Crowded(entry());
+        }
+        if let Some(up) = up {
+            all.retain_above(up, level, out);
+        }
+        if out.len() > NEAR_LIMIT {
+            return Gather::Crowded(entry());
+        }
+        // A sample may still find more than AMONG_LIMIT of them within its reach.
+        Gather::List(if out.len() > AMONG_LIMIT {
+            entry()
+        } else {
+            None
+        })
+    }
+
+    fn of(&self, group: u32) -> Local<'_> {
+        let c = &self.chunks[group as usize / CHUNK];
+        let f = group as usize % CHUNK;
+        let run = c.start[f] as usize..c.start[f + 1] as usize;
+        Local {
+            near: (!c.crowded[f]).then(|| (&c.list[run.clone()], &c.reach[run])),
+            entry: c.entries.get(c.entry_of[f] as usize),
+        }
     }
 }
 
@@ -408,12 +481,16 @@ pub fn drop_invalid(
     drop(triangles);
     let near = Neighbourhoods::gather(
         &samples.samples,
+        &samples.texels,
         &groups,
         all,
-        SCREEN_TEXELS * texel_size,
+        texel_size,
         scene_scale,
     );
-    let near_of = |k: usize| near.as_ref().and_then(|n| n.of(groups.of[k]));
+    let near_of = |k: usize| {
+        near.as_ref()
+            .map_or(Local::default(), |n| n.of(groups.of[k]))
+    };
     // Each texel is screened from its first sample: if no probe meets anything within
     // SCREEN_TEXELS, no sample of the texel (all within a texel of it) can be within reach of
     // a back face, and its other samples need no closer look. Most of a level's samples stop
@@ -626,6 +703,18 @@ mod validity_test {
         assert!(owner.len() >= 3 + 16, "{} groups", owner.len());
     }
 
+    /// Sample k in texel k alone, or (`pairs`) texels of two samples, 2j and 2j + 1: then
+    /// the even samples screen their texels. Only `first` and `count` are set.
+    fn texel_runs(n: usize, pairs: bool) -> Vec<Texel> {
+        (0..n)
+            .map(|k| Texel {
+                first: if pairs { k & !1 } else { k } as u32,
+                count: if pairs { 2 } else { 1 },
+                ..Default::default()
+            })
+            .collect()
+    }
+
     #[test]
     fn neighbourhood_probes_meet_what_bvh_probes_meet() {
         let (tris, samples, cells) = cluttered_floor();
@@ -634,39 +723,66 @@ mod validity_test {
             crate::bvh::Layout::Wide,
             crate::bvh::BuildQuality::Medium,
         );
-        let (reach, scale) = (0.1, 3.0);
+        let (texel_size, scale) = (0.05, 3.0);
         // Neighbourhoods by cell, and by tile of one large triangle.
         let (texels, on_one, one) = on_one_triangle(&samples);
         let tiled = Groups::tiled(&on_one, &texels, &one);
-        for (samples, groups) in [
-            (samples.clone(), Groups::per_triangle(&cells)),
-            (on_one, tiled),
+        let by_cell = Groups::per_triangle(&cells);
+        let samples: Vec<Sample> = (samples.iter().enumerate())
+            .map(|(k, s)| Sample {
+                texel: k as u32,
+                ..*s
+            })
+            .collect();
+        // And a group per sample: too small to gather, every probe walks the BVH from its
+        // group's entry.
+        let alone = Groups::per_triangle(&(0..samples.len() as u32).collect::<Vec<_>>());
+        for (samples, groups, gathered) in [
+            (&samples, &by_cell, true),
+            (&on_one, &tiled, true),
+            (&samples, &alone, false),
         ] {
-            let near = Neighbourhoods::gather(&samples, &groups, &all, reach, scale).unwrap();
-            let (mut hits, mut among, mut none) = (0, 0, 0);
-            let (mut local, mut bvh) =
-                (Prober::new(&all, 1.0, scale), Prober::new(&all, 1.0, scale));
-            for (s, &g) in samples.iter().zip(&groups.of) {
-                let list = near.of(g);
-                let got = local.hits(s, list, reach);
-                let want = bvh.hits(s, None, reach);
-                let bits =
-                    |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
-                assert_eq!(bits(got), bits(want), "sample at {:?}", s.position);
-                hits += want.iter().flatten().count();
-                if list.is_some() {
-                    if local.reachable.is_empty() {
-                        none += 1;
-                    } else if local.reachable.len() <= AMONG_LIMIT {
-                        among += 1;
+            // One sample per texel (every probe reaches REACH_TEXELS, and so do the
+            // neighbourhoods), and texels of two whose first sample probes SCREEN_TEXELS.
+            for pairs in [false, true] {
+                let runs = texel_runs(samples.len(), pairs);
+                let near = Neighbourhoods::gather(samples, &runs, groups, &all, texel_size, scale)
+                    .unwrap();
+                let (mut hits, mut among, mut none, mut entered) = (0, 0, 0, 0);
+                let (mut local, mut bvh) =
+                    (Prober::new(&all, 1.0, scale), Prober::new(&all, 1.0, scale));
+                for (k, (s, &g)) in samples.iter().zip(&groups.of).enumerate() {
+                    let screens = pairs && k % 2 == 0;
+                    let reach = texel_size * if screens { SCREEN_TEXELS } else { REACH_TEXELS };
+                    let here = near.of(g);
+                    let got = local.hits(s, here, reach);
+                    let want = bvh.hits(s, Local::default(), reach);
+                    let bits =
+                        |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
+                    assert_eq!(bits(got), bits(want), "sample {k} at {:?}", s.position);
+                    hits += want.iter().flatten().count();
+                    let walked = if here.near.is_some() {
+                        if local.reachable.is_empty() {
+                            none += 1;
+                        } else if local.reachable.len() <= AMONG_LIMIT {
+                            among += 1;
+                        }
+                        local.reachable.len() > AMONG_LIMIT
+                    } else {
+                        true
+                    };
+                    if walked && here.entry.is_some() {
+                        entered += 1;
                     }
                 }
+                // Every path was taken, and probes met things.
+                assert!(hits > 200, "pairs {pairs}: {hits} hits");
+                if gathered {
+                    assert!(among > 500 && none > 300, "pairs {pairs}: {among} {none}");
+                } else {
+                    assert_eq!(entered, samples.len(), "pairs {pairs}");
+                }
             }
-            // Every path was taken, and probes met things.
-            assert!(
-                hits > 200 && among > 500 && none > 500,
-                "{hits} {among} {none}"
-            );
         }
     }
 
@@ -795,14 +911,17 @@ mod validity_test {
         // One group for the whole floor: more than NEAR_LIMIT triangles near it.
         let one = vec![0; samples.len()];
         let one = Groups::per_triangle(&one);
-        let near = Neighbourhoods::gather(&samples, &one, &all, 0.1, 3.0).unwrap();
-        assert!(near.of(0).is_none());
+        let runs = texel_runs(samples.len(), false);
+        let near = Neighbourhoods::gather(&samples, &runs, &one, &all, 0.05, 3.0).unwrap();
+        assert!(near.of(0).near.is_none());
+        // Its probes walk the BVH from an entry for the floor's box.
+        assert!(near.of(0).entry.is_some());
         // Without box queries there are no neighbourhoods at all.
         let plain = Occluders::build(
             &tris,
             crate::bvh::Layout::Wide,
             crate::bvh::BuildQuality::Medium,
         );
-        assert!(Neighbourhoods::gather(&samples, &one, &plain, 0.1, 3.0).is_none());
+        assert!(Neighbourhoods::gather(&samples, &runs, &one, &plain, 0.05, 3.0).is_none());
     }
 }

@@ -647,20 +647,33 @@ impl Occluders {
     /// The nearest triangle hit in (0, tmax) and its distance, world units (CPU layouts).
     pub fn closest(&self, origin: Vec3, dir: Vec3, tmax: f32) -> Option<(f32, usize)> {
         let mut none = NO_OCCLUDER;
-        self.closest_cached(origin, dir, tmax, &mut none)
+        self.closest_cached(origin, dir, tmax, &mut none, None)
+    }
+
+    /// Where the closest-hit walks of rays whose segments stay inside the box `[lo, hi]`
+    /// (world units) may start instead of the root ([`wide::Wide::entry`]): the 4-wide layout
+    /// only (`None` for the others, and for a box that is not finite).
+    pub fn entry(&self, lo: Vec3, hi: Vec3) -> Option<wide::Entry> {
+        let Tree::Wide(w) = &self.tree else {
+            return None;
+        };
+        let (lo, hi) = (lo * self.space, hi * self.space);
+        (lo.is_finite() && hi.is_finite()).then(|| w.entry(lo.into(), hi.into()))
     }
 
     /// [`closest`](Self::closest) with a hit cache: the triangle `cache` names (the previous
     /// neighbouring ray's nearest hit) is tested first, and when it is hit the traversal only
     /// looks for something nearer, a much shorter segment. The answer is the nearest hit either
     /// way; only between triangles at exactly the same distance may it name the cached one.
-    /// `cache` is updated to the answer.
+    /// `cache` is updated to the answer. With an `entry` made ([`entry`](Self::entry)) for a box
+    /// that holds the segment, the walk starts there: the same nearest hit.
     pub fn closest_cached(
         &self,
         origin: Vec3,
         dir: Vec3,
         tmax: f32,
         cache: &mut u32,
+        entry: Option<&wide::Entry>,
     ) -> Option<(f32, usize)> {
         let (o, tm) = (origin * self.space, tmax * self.space);
         let wr = WatertightRay::new(o.into(), dir.into(), tm);
@@ -673,7 +686,7 @@ impl Occluders {
                 cached = Some((d, *cache as usize));
             }
         }
-        let nearer = self.nearest_within(&wr, o, dir, bound);
+        let nearer = self.nearest_within(&wr, o, dir, bound, entry);
         let best = nearer.or(cached);
         if let Some((_, i)) = best {
             *cache = i as u32;
@@ -688,6 +701,7 @@ impl Occluders {
         o: Vec3,
         dir: Vec3,
         bound: f32,
+        entry: Option<&wide::Entry>,
     ) -> Option<(f32, usize)> {
         let ray = Ray::new(o.into(), traversal_dir(dir), 0.0, bound);
         let tris = &self.tris;
@@ -699,9 +713,11 @@ impl Occluders {
         let found = match &self.tree {
             Tree::Empty => false,
             Tree::Wide(w) => {
-                return w
-                    .closest(wr, ray.direction, bound)
-                    .map(|(t, i)| (t, i as usize));
+                let hit = match entry {
+                    Some(e) => w.closest_in(e, wr, ray.direction, bound),
+                    None => w.closest(wr, ray.direction, bound),
+                };
+                return hit.map(|(t, i)| (t, i as usize));
             }
             Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
             Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
@@ -824,7 +840,7 @@ mod bvh_test {
                     cache = (r() * occ.tris.len() as f32) as u32;
                 }
                 let plain = occ.closest(o, dir, 3.0);
-                let cached = occ.closest_cached(o, dir, 3.0, &mut cache);
+                let cached = occ.closest_cached(o, dir, 3.0, &mut cache, None);
                 assert_eq!(
                     plain.map(|p| p.0.to_bits()),
                     cached.map(|c| c.0.to_bits()),

@@ -56,6 +56,12 @@ struct Leaf {
     count: u32,
 }
 
+/// Where the closest-hit walk of short rays in one small region starts ([`Wide::entry`]): up to
+/// four lanes from deep in the tree, so the rays skip the levels above the region, which every
+/// one of them would otherwise test its way down.
+#[derive(Clone, Copy, Debug)]
+pub struct Entry(Node);
+
 /// The 4-wide tree; node 0 is the root.
 pub struct Wide {
     nodes: Vec<Node>,
@@ -381,14 +387,131 @@ impl Wide {
     /// between triangles at exactly one distance the first met wins.
     #[inline]
     pub fn closest(&self, wr: &WatertightRay, dir: Vec3A, bound: f32) -> Option<(f32, u32)> {
+        self.closest_from(&self.nodes[0], wr, dir, bound)
+    }
+
+    /// An [`Entry`] for segments that lie in the box `[lo, hi]`: starting from the root's lanes
+    /// that meet the box, a lane holding an inner node is replaced by that node's lanes that
+    /// meet it — largest box first — while at most four lanes remain. Every triangle whose box
+    /// meets `[lo, hi]` lies under one of them (a node's box holds its subtree's), so a segment
+    /// inside the box meets nothing the entry's lanes do not lead to. Where the root alone has
+    /// more than four lanes meeting the box (never, for a 4-wide root) the root is the entry.
+    pub fn entry(&self, lo: Vec3A, hi: Vec3A) -> Entry {
+        let (lo4, hi4) = (
+            lo.to_array().map(Vec4::splat),
+            hi.to_array().map(Vec4::splat),
+        );
+        // The lanes of `n` whose box meets the query box (bit k for lane k).
+        let meets = |n: &Node| {
+            let mut m = 0xF;
+            for axis in 0..3 {
+                m &= n.b[0][axis].cmple(hi4[axis]).bitmask()
+                    & n.b[1][axis].cmpge(lo4[axis]).bitmask();
+            }
+            m
+        };
+        // The frontier: (node, lane) pairs, with each inner lane's area and its node's lanes
+        // that meet the box (none: the lane goes when opened).
+        #[derive(Clone, Copy, Default)]
+        struct Lane {
+            node: u32,
+            lane: u32,
+            opens: bool,
+            area: f32,
+            inner: u32,
+        }
+        let lane_at = |node: u32, lane: u32| {
+            let n = &self.nodes[node as usize];
+            let l = lane as usize;
+            if n.count[l] != 0 {
+                return Lane {
+                    node,
+                    lane,
+                    ..Default::default()
+                };
+            }
+            let e = [0, 1, 2].map(|a| n.b[1][a][l] - n.b[0][a][l]);
+            Lane {
+                node,
+                lane,
+                opens: true,
+                area: e[0] * e[1] + e[1] * e[2] + e[2] * e[0],
+                inner: meets(&self.nodes[n.child[l] as usize]),
+            }
+        };
+        let mut front = [Lane::default(); 4];
+        let mut len = 0;
+        let mut m = meets(&self.nodes[0]);
+        while m != 0 {
+            front[len] = lane_at(0, m.trailing_zeros());
+            m &= m - 1;
+            len += 1;
+        }
+        loop {
+            // The inner lane of largest box whose meeting lanes fit in place of it.
+            let mut best: Option<usize> = None;
+            for (k, f) in front[..len].iter().enumerate() {
+                if f.opens
+                    && len - 1 + f.inner.count_ones() as usize <= 4
+                    && best.is_none_or(|b| f.area > front[b].area)
+                {
+                    best = Some(k);
+                }
+            }
+            let Some(k) = best else { break };
+            let open = front[k];
+            let child = self.nodes[open.node as usize].child[open.lane as usize];
+            front[k] = front[len - 1];
+            len -= 1;
+            let mut inner = open.inner;
+            while inner != 0 {
+                front[len] = lane_at(child, inner.trailing_zeros());
+                inner &= inner - 1;
+                len += 1;
+            }
+        }
+        let mut e = EMPTY_NODE;
+        for (lane, f) in front[..len].iter().enumerate() {
+            let (src, l) = (&self.nodes[f.node as usize], f.lane as usize);
+            for side in 0..2 {
+                for axis in 0..3 {
+                    e.b[side][axis][lane] = src.b[side][axis][l];
+                }
+            }
+            e.child[lane] = src.child[l];
+            e.count[lane] = src.count[l];
+        }
+        Entry(e)
+    }
+
+    /// [`closest`](Self::closest) for a segment inside the box `entry` was made for, walked from
+    /// it instead of the root.
+    #[inline]
+    pub fn closest_in(
+        &self,
+        entry: &Entry,
+        wr: &WatertightRay,
+        dir: Vec3A,
+        bound: f32,
+    ) -> Option<(f32, u32)> {
+        self.closest_from(&entry.0, wr, dir, bound)
+    }
+
+    #[inline(always)]
+    fn closest_from(
+        &self,
+        start: &Node,
+        wr: &WatertightRay,
+        dir: Vec3A,
+        bound: f32,
+    ) -> Option<(f32, u32)> {
         let ray = BoxRay::new(wr.origin, dir);
         let leaf_ray = LeafRay::new(wr);
         let mut stack: Stack<(u32, f32)> = Stack::new();
         let mut best: Option<(f32, u32)> = None;
         let mut bound = bound;
-        let mut at = 0u32;
+        let mut n = start;
         loop {
-            let n = &self.nodes[at as usize];
             let (mut mask, near) = ray.test(n, bound);
             let near = near.to_array();
             let mut order = [(0f32, 0usize); 4];
@@ -430,7 +553,7 @@ impl Wide {
                     // Entry distances are not widened: leave room for their rounding.
                     Some((_, t)) if t > bound * ROBUST => continue,
                     Some((next, _)) => {
-                        at = next;
+                        n = &self.nodes[next as usize];
                         break;
                     }
                     None => return best,
@@ -597,6 +720,57 @@ mod wide_test {
             }
             let few = if n < 5 { 5 } else { 100 };
             assert!(hits > few && misses > 100, "{n}: {hits} {misses}");
+        }
+    }
+
+    /// Walks from an entry answer what walks from the root answer, for segments inside the
+    /// entry's box: the nearest distance bit for bit and its triangle, on boxes from a tenth of
+    /// a triangle to the whole soup (and boxes that meet nothing), on trees of 1 to 3000
+    /// triangles. Small boxes must actually start below the root.
+    #[test]
+    fn walks_from_an_entry_meet_what_walks_from_the_root_meet() {
+        let mut r = crate::lights::unit_stream(43);
+        for n in [1, 3, 40, 3000] {
+            let tris = soup(n, 200 + n as u32);
+            let (w, _) = Wide::collapse(&bvh2(&tris), &tris);
+            let (mut hits, mut deep) = (0, 0);
+            for k in 0..3000 {
+                // Every other box round a triangle's corner, so small trees are met too.
+                let c = if k % 2 == 0 {
+                    tris[(r() * n as f32) as usize % n].v0 + Vec3A::new(r(), r(), r()) - 0.5
+                } else {
+                    Vec3A::new(r(), r(), r()) * 22.0 - 1.0
+                };
+                let half = Vec3A::new(r(), r(), r()) * [0.2, 2.0, 20.0][k % 3];
+                let (lo, hi) = (c - half, c + half);
+                let entry = w.entry(lo, hi);
+                if (0..4).any(|l| entry.0.child[l] != w.nodes[0].child[l]) {
+                    deep += 1;
+                }
+                for _ in 0..4 {
+                    // A segment from a point in the box to another.
+                    let p = |r: &mut dyn FnMut() -> f32| lo + (hi - lo) * Vec3A::new(r(), r(), r());
+                    let (o, e) = (p(&mut r), p(&mut r));
+                    let len = (e - o).length();
+                    if len == 0.0 {
+                        continue;
+                    }
+                    let dir = super::super::traversal_dir(((e - o) / len).into());
+                    let wr = WatertightRay::new(o, dir, len);
+                    let from_root = w.closest(&wr, dir, len);
+                    let from_entry = w.closest_in(&entry, &wr, dir, len);
+                    assert_eq!(
+                        from_entry.map(|(t, i)| (t.to_bits(), i)),
+                        from_root.map(|(t, i)| (t.to_bits(), i)),
+                        "{n} triangles, box {lo}..{hi}, ray {o} → {e}"
+                    );
+                    hits += from_root.is_some() as u32;
+                }
+            }
+            assert!(hits > 50, "{n}: {hits} hits");
+            if n == 3000 {
+                assert!(deep > 1000, "{deep} entries below the root");
+            }
         }
     }
 
