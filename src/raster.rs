@@ -77,6 +77,8 @@ struct UvTri {
 struct Surface {
     p: [Vec3; 3],
     n: [Vec3; 3],
+    /// The face normal (of the winding; +Y for a degenerate face).
+    ng: Vec3,
     material: u32,
     /// Index into `Scene::instances`, and into that instance's `triangles`.
     instance: u32,
@@ -88,9 +90,11 @@ impl Surface {
         let iu = &atlas.instances[t.atlas_instance as usize];
         let inst = &scene.instances[iu.instance];
         let v = iu.triangles[t.tri as usize].map(|k| iu.vertices[k as usize].xref as usize);
+        let p = v.map(|x| inst.positions[x]);
         Surface {
-            p: v.map(|x| inst.positions[x]),
+            p,
             n: v.map(|x| inst.normals[x]),
+            ng: (p[1] - p[0]).cross(p[2] - p[0]).normalize_or(Vec3::Y),
             material: inst.material,
             instance: iu.instance as u32,
             face: iu.faces[t.tri as usize],
@@ -265,17 +269,17 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         .collect();
     let pairs = texel_pairs(&tris, size);
 
-    // Group runs of equal texel keys.
-    let mut groups = Vec::new();
-    let mut s = 0;
-    while s < pairs.len() {
-        let mut e = s + 1;
-        while e < pairs.len() && pairs[e].0 == pairs[s].0 {
-            e += 1;
-        }
-        groups.push((s, e));
-        s = e;
-    }
+    // Runs of equal texel keys: where each starts (found in parallel, in order), then the
+    // runs as (start, end).
+    let starts: Vec<usize> = (0..pairs.len())
+        .into_par_iter()
+        .filter(|&i| i == 0 || pairs[i].0 != pairs[i - 1].0)
+        .collect();
+    let groups: Vec<(usize, usize)> = (0..starts.len())
+        .into_par_iter()
+        .map(|g| (starts[g], starts.get(g + 1).copied().unwrap_or(pairs.len())))
+        .collect();
+    drop(starts);
 
     // Texels in chunks of CHUNK, each written straight into its slot of the result: a texel has
     // at most `spt` samples (one where every sub-sample misses), so chunk c's samples fit in
@@ -296,6 +300,8 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         .map(|(c, (((chunk, out_s), out_f), out_t))| {
             let mut n = 0;
             let mut origins = Vec::new();
+            // Neighbouring texels mostly sample one triangle: its surface is looked up once.
+            let mut last: Option<(u32, Surface)> = None;
             for (k, &(s, e)) in chunk.iter().enumerate() {
                 let (page, x, y) = unkey(pairs[s].0);
                 let seed = texel_seed(page, x, y);
@@ -304,8 +310,11 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                 let texel = (c * CHUNK + k) as u32;
                 let mut push = |ti: u32, b: [f32; 3], seed: u32| {
                     let t = &tris[ti as usize];
-                    let surface = Surface::of(scene, atlas, t);
-                    let (sm, b) = make_sample(&t.uv, &surface, b, seed);
+                    let surface = match &last {
+                        Some((at, s)) if *at == ti => s,
+                        _ => &last.insert((ti, Surface::of(scene, atlas, t))).1,
+                    };
+                    let (sm, b) = make_sample(&t.uv, surface, b, seed);
                     out_s[n] = Sample { texel, ..sm };
                     out_f[n] = ti;
                     n += 1;
@@ -507,11 +516,8 @@ fn shading_point(t: &Surface, b: [f32; 3]) -> Vec3 {
 fn make_sample(uv: &[Vec2; 3], t: &Surface, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
     let b = inset(uv, b);
     let p = shading_point(t, b);
-    let ng = (t.p[1] - t.p[0])
-        .cross(t.p[2] - t.p[0])
-        .normalize_or(Vec3::Y);
-    let n = (t.n[0] * b[0] + t.n[1] * b[1] + t.n[2] * b[2]).normalize_or(ng);
-    let ng = if ng.dot(n) < 0.0 { -ng } else { ng };
+    let n = (t.n[0] * b[0] + t.n[1] * b[1] + t.n[2] * b[2]).normalize_or(t.ng);
+    let ng = if t.ng.dot(n) < 0.0 { -t.ng } else { t.ng };
     (
         Sample {
             position: p.to_array(),
