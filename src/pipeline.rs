@@ -80,10 +80,16 @@ fn lap(t: &mut Instant) -> f64 {
 
 /// Load, apply the lights sidecar and resolve settings.
 pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
-    let bytes = std::fs::read(&job.input)
-        .with_context(|| format!("{}: cannot read file", job.input.display()))?;
-    let sha = sha256_hex(&bytes);
-    let mut scene = scene::load(&job.input)?;
+    // The input's hash is taken beside the load (each is one core's work).
+    let (sha, scene) = rayon::join(
+        || {
+            std::fs::read(&job.input)
+                .map(|bytes| sha256_hex(&bytes))
+                .with_context(|| format!("{}: cannot read file", job.input.display()))
+        },
+        || scene::load(&job.input),
+    );
+    let (sha, mut scene) = (sha?, scene?);
     if let Some(l) = &job.lights {
         scene::sidecar::apply(&mut scene, l)?;
     }
@@ -533,12 +539,18 @@ pub fn run(job: &Job) -> Result<Report> {
         let _ = std::fs::remove_file(&stale);
         let _ = std::fs::remove_file(dir.join(format!("{stem}_lm{i}.png")));
     }
+    // Freeing a level's samples, pages and BVH (tens of ms of unmapping for a large one) is
+    // left to a thread of its own: the caller has its report now.
+    let _ = std::thread::Builder::new()
+        .name("lumel-free".into())
+        .spawn(move || drop((p, baked)));
     Ok(report)
 }
 
 /// Stage every output but the report; returns the report (without write timings) and the
 /// uncommitted staging.
 fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, Staging)> {
+    use rayon::prelude::*;
     let dir = &job.out_dir;
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create output folder {}", dir.display()))?;
@@ -546,15 +558,54 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
     let mut st = Staging::new();
     let mut pages = Vec::new();
     let mut outputs = Vec::new();
-    let mut clamped = 0;
     // Only previews need an exposure (a sort of every covered texel's luminance).
     let exposure = job
         .png
         .then(|| output::png::auto_exposure(&baked.pages.iter().collect::<Vec<_>>()));
-    for (i, page) in baked.pages.iter().enumerate() {
+    // Every file's bytes are made side by side (the pages, each in parallel blocks, beside the
+    // level's export, which is one thread's work), then written side by side.
+    let glb = p.scene.source.is_glb;
+    let bin_name = format!("{stem}.bin");
+    // Per page its EXR (and clamped values) and PNG; the level's file(s) by name.
+    type Encoded = Result<((Vec<u8>, usize), Option<Vec<u8>>)>;
+    type Named = Result<Vec<(String, Vec<u8>)>>;
+    let (encoded, level): (Vec<Encoded>, Named) = rayon::join(
+        || {
+            baked
+                .pages
+                .par_iter()
+                .map(|page| {
+                    let exr = output::exr::encode_page(page, p.settings.half_float)?;
+                    let png = exposure
+                        .map(|e| output::png::encode_page(page, e))
+                        .transpose()?;
+                    Ok((exr, png))
+                })
+                .collect()
+        },
+        || {
+            let (json, bin) = output::gltf::export(
+                &p.scene,
+                &p.atlas,
+                dir,
+                if glb { None } else { Some(&bin_name) },
+            )?;
+            let bytes = output::gltf::encode(&json, &bin, glb)?;
+            Ok(if glb {
+                vec![(format!("{stem}.glb"), bytes)]
+            } else if bin.is_empty() {
+                vec![(format!("{stem}.gltf"), bytes)]
+            } else {
+                vec![(format!("{stem}.gltf"), bytes), (bin_name.clone(), bin)]
+            })
+        },
+    );
+    let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::new();
+    let mut clamped = 0;
+    for (i, (page, e)) in baked.pages.iter().zip(encoded).enumerate() {
+        let ((bytes, c), png) = e?;
         let file = format!("{stem}_lm{i}.exr");
-        let (bytes, c) = output::exr::encode_page(page, p.settings.half_float)?;
-        st.write(&dir.join(&file), &bytes)?;
+        files.push((dir.join(&file), bytes));
         clamped += c;
         pages.push(PageInfo {
             file: file.clone(),
@@ -563,9 +614,9 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
             texels_covered: page.rgba.iter().filter(|px| px[3] > 0.0).count() as u64,
         });
         outputs.push(file);
-        if let Some(exposure) = exposure {
+        if let Some(png) = png {
             let f = format!("{stem}_lm{i}.png");
-            st.write(&dir.join(&f), &output::png::encode_page(page, exposure)?)?;
+            files.push((dir.join(&f), png));
             outputs.push(f);
         }
     }
@@ -574,27 +625,12 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
             "{clamped} values above 65504 were clamped for half-float output"
         ));
     }
-    let glb = p.scene.source.is_glb;
-    let bin_name = format!("{stem}.bin");
-    let (json, bin) = output::gltf::export(
-        &p.scene,
-        &p.atlas,
-        dir,
-        if glb { None } else { Some(&bin_name) },
-    )?;
-    if glb {
-        let f = format!("{stem}.glb");
-        st.write(&dir.join(&f), &output::gltf::encode(&json, &bin, true)?)?;
+    for (f, bytes) in level? {
+        files.push((dir.join(&f), bytes));
         outputs.push(f);
-    } else {
-        let f = format!("{stem}.gltf");
-        st.write(&dir.join(&f), &output::gltf::encode(&json, &bin, false)?)?;
-        outputs.push(f);
-        if !bin.is_empty() {
-            st.write(&dir.join(&bin_name), &bin)?;
-            outputs.push(bin_name);
-        }
     }
+    st.write_all(&files)?;
+    drop(files);
     let report = Report {
         lumel_version: crate::VERSION.to_string(),
         input: Input {

@@ -37,14 +37,30 @@ impl Staging {
 
     /// Write `bytes` to a temporary file that becomes `dest` on commit.
     pub fn write(&mut self, dest: &Path, bytes: &[u8]) -> Result<()> {
-        let tmp = tmp_name(dest);
-        std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-        self.files.push(Staged {
-            tmp,
-            dest: dest.to_path_buf(),
-            sha256: report::sha256_hex(bytes),
-        });
+        self.files.push(stage(dest, bytes)?);
         Ok(())
+    }
+
+    /// [`write`](Self::write) for several files, written and hashed side by side: copying a
+    /// file into the page cache and hashing it are one core's work each, and a bake writes
+    /// several (its pages and the level). Every file is staged that can be; the first error
+    /// (in `files`' order) is returned.
+    pub fn write_all(&mut self, files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
+        use rayon::prelude::*;
+        let staged: Vec<Result<Staged>> = files
+            .par_iter()
+            .map(|(dest, bytes)| stage(dest, bytes))
+            .collect();
+        let mut first = None;
+        for s in staged {
+            match s {
+                Ok(s) => self.files.push(s),
+                Err(e) => {
+                    first.get_or_insert(e);
+                }
+            }
+        }
+        first.map_or(Ok(()), Err)
     }
 
     /// sha256 of every file staged so far, by destination file name.
@@ -82,6 +98,20 @@ impl Drop for Staging {
             }
         }
     }
+}
+
+/// `bytes` written under `dest`'s temporary name (removed again if the write fails).
+fn stage(dest: &Path, bytes: &[u8]) -> Result<Staged> {
+    let tmp = tmp_name(dest);
+    if let Err(e) = std::fs::write(&tmp, bytes) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e).with_context(|| format!("cannot write {}", tmp.display()));
+    }
+    Ok(Staged {
+        tmp,
+        dest: dest.to_path_buf(),
+        sha256: report::sha256_hex(bytes),
+    })
 }
 
 fn tmp_name(dest: &Path) -> PathBuf {
