@@ -5,7 +5,10 @@ Runs `cargo run --release --example bench_occlusion` (which samples the rays a b
 trace, writes mesh.bin / rays.bin / lumel.bin and times lumel on 1 and all threads), then
 traces the same rays with Embree's rtcOccluded1 through embreex, on 1 thread and on as many
 threads as lumel used (the Python loop is in embreex's C code, which releases the GIL).
-Checks agreement and prints both rates and their ratios, measured in this one run.
+Checks agreement and prints both rates and their ratios, measured in this one run: REPEAT
+rounds, each one lumel pass (every thread count and mode once) followed by one Embree pass, and
+the best of the rounds for each — interleaved, so a slow spell of this noisy machine falls on
+both tools alike.
 
     pip install embreex numpy
     python3 tools/bench_embree.py [SCENE] [--lights RIG] [--rays 2000000] [--bvh slow] [--json]
@@ -65,14 +68,17 @@ def main():
 
     cmd = ["cargo", "run", "--quiet", "--release", "--example", "bench_occlusion", "--",
            args.scene, "-o", args.out, "--rays", str(args.rays),
-           "--point-lights", str(args.point_lights), "--repeat", str(args.repeat)]
+           "--point-lights", str(args.point_lights), "--repeat", "1"]
     if lights:
         cmd += ["--lights", lights]
     if args.bvh:
         cmd += ["--bvh", args.bvh]
-    lumel = json.loads(subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True,
-                                      text=True).stdout)
 
+    def lumel_pass():
+        return json.loads(subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True,
+                                         text=True).stdout)
+
+    lumel = lumel_pass()
     tris = np.fromfile(os.path.join(args.out, "mesh.bin"), dtype="<f4").reshape(-1, 3, 3)
     rays = np.fromfile(os.path.join(args.out, "rays.bin"), dtype="<f4").reshape(-1, 7)
     ours = np.fromfile(os.path.join(args.out, "lumel.bin"), dtype=np.uint8).astype(bool)
@@ -84,17 +90,23 @@ def main():
               query="OCCLUDED")
     build_s = time.perf_counter() - t
 
-    embree = []
+    thread_counts = sorted({1, max(r["threads"] for r in lumel["lumel"])})
+    best = {n: float("inf") for n in thread_counts}
     theirs = None
-    for threads in sorted({1, max(r["threads"] for r in lumel["lumel"])}):
-        best = float("inf")
-        for _ in range(args.repeat):
+    for round_ in range(args.repeat):
+        if round_ > 0:
+            # The same rays (sampled deterministically); keep each rate's best.
+            again = lumel_pass()
+            for r, a in zip(lumel["lumel"], again["lumel"]):
+                if a["mrays_per_s"] > r["mrays_per_s"]:
+                    r.update(a)
+        for threads in thread_counts:
             t = time.perf_counter()
             out = embree_occluded(scene, rays, threads)
-            best = min(best, time.perf_counter() - t)
-        theirs = out >= 0
-        embree.append({"threads": threads, "seconds": best,
-                       "mrays_per_s": len(rays) / best / 1e6})
+            best[threads] = min(best[threads], time.perf_counter() - t)
+            theirs = out >= 0
+    embree = [{"threads": n, "seconds": best[n], "mrays_per_s": len(rays) / best[n] / 1e6}
+              for n in thread_counts]
     agree = float(np.mean(ours == theirs))
     rows = []
     for e in embree:

@@ -360,7 +360,6 @@ impl Occluders {
         {
             return true;
         }
-        let ray = Ray::new(origin.into(), traversal_dir(dir), 0.0, tmax);
         let mut blocker = *cache;
         let test = |_: &Ray, i: usize| {
             let t = &tris[i];
@@ -370,11 +369,13 @@ impl Occluders {
             }
             d
         };
+        // obvhs's ray (with its inverse direction) only for obvhs's trees.
+        let ray = || Ray::new(origin.into(), traversal_dir(dir), 0.0, tmax);
         let hit = match &self.tree {
             Tree::Empty => false,
-            Tree::Cw(b) => !b.ray_traverse_miss(ray, test),
-            Tree::Binary(b) => !b.ray_traverse_miss(ray, test),
-            Tree::Wide(w) => match w.occluded(&wr, ray.direction) {
+            Tree::Cw(b) => !b.ray_traverse_miss(ray(), test),
+            Tree::Binary(b) => !b.ray_traverse_miss(ray(), test),
+            Tree::Wide(w) => match w.occluded(&wr, traversal_dir(dir)) {
                 Some(i) => {
                     blocker = i;
                     true
@@ -703,24 +704,26 @@ impl Occluders {
         bound: f32,
         entry: Option<&wide::Entry>,
     ) -> Option<(f32, usize)> {
-        let ray = Ray::new(o.into(), traversal_dir(dir), 0.0, bound);
         let tris = &self.tris;
         let test = |_: &Ray, i: usize| {
             let t = &tris[i];
             wr.intersect(t[0], t[1], t[2])
         };
+        // obvhs's ray (with its inverse direction) only for obvhs's trees.
+        let ray = || Ray::new(o.into(), traversal_dir(dir), 0.0, bound);
         let mut hit = obvhs::ray::RayHit::none();
         let found = match &self.tree {
             Tree::Empty => false,
             Tree::Wide(w) => {
+                let d = traversal_dir(dir);
                 let hit = match entry {
-                    Some(e) => w.closest_in(e, wr, ray.direction, bound),
-                    None => w.closest(wr, ray.direction, bound),
+                    Some(e) => w.closest_in(e, wr, d, bound),
+                    None => w.closest(wr, d, bound),
                 };
                 return hit.map(|(t, i)| (t, i as usize));
             }
-            Tree::Cw(b) => b.ray_traverse(ray, &mut hit, test),
-            Tree::Binary(b) => b.ray_traverse(ray, &mut hit, test),
+            Tree::Cw(b) => b.ray_traverse(ray(), &mut hit, test),
+            Tree::Binary(b) => b.ray_traverse(ray(), &mut hit, test),
         };
         (found && hit.t < bound).then_some((hit.t, hit.primitive_id as usize))
     }

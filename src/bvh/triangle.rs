@@ -30,6 +30,7 @@ pub struct WatertightRay {
 }
 
 impl WatertightRay {
+    #[inline]
     pub fn new(origin: Vec3A, dir: Vec3A, tmax: f32) -> Self {
         let a = dir.abs();
         // The dimension where the direction is largest becomes z; x and y follow cyclically,
