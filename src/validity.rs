@@ -246,22 +246,29 @@ impl Groups {
             lo: (u32, u32),
             hi: (u32, u32),
         }
-        let faces = triangles.iter().max().map_or(0, |&m| m as usize + 1);
-        let mut ext = vec![
-            Extent {
-                n: 0,
-                lo: (u32::MAX, u32::MAX),
-                hi: (0, 0),
-            };
-            faces
-        ];
-        for (s, &f) in samples.iter().zip(triangles) {
-            let t = &texels[s.texel as usize];
-            let e = &mut ext[f as usize];
-            e.n += 1;
-            e.lo = (e.lo.0.min(t.x), e.lo.1.min(t.y));
-            e.hi = (e.hi.0.max(t.x), e.hi.1.max(t.y));
-        }
+        let faces = triangles.par_iter().max().map_or(0, |&m| m as usize + 1);
+        let empty = Extent {
+            n: 0,
+            lo: (u32::MAX, u32::MAX),
+            hi: (0, 0),
+        };
+        let ext = per_group(
+            samples.len().min(triangles.len()),
+            faces,
+            empty,
+            |ext, k| {
+                let t = &texels[samples[k].texel as usize];
+                let e = &mut ext[triangles[k] as usize];
+                e.n += 1;
+                e.lo = (e.lo.0.min(t.x), e.lo.1.min(t.y));
+                e.hi = (e.hi.0.max(t.x), e.hi.1.max(t.y));
+            },
+            |e, o| {
+                e.n += o.n;
+                e.lo = (e.lo.0.min(o.lo.0), e.lo.1.min(o.lo.1));
+                e.hi = (e.hi.0.max(o.hi.0), e.hi.1.max(o.hi.1));
+            },
+        );
         // Tile columns per triangle (0: not split) and its first group.
         let mut cols = vec![0u32; faces];
         let mut base = Vec::with_capacity(faces);
@@ -297,6 +304,35 @@ impl Groups {
     }
 }
 
+/// A per-group summary of `items` samples: `add(summaries, k)` adds sample k to its group's,
+/// over contiguous parts of the samples in parallel (one array of `groups` summaries per
+/// thread), then `merge` folds the parts together, group by group. `merge` must give what adding
+/// the samples one by one gives, so the result does not depend on the split.
+fn per_group<T: Copy + Send + Sync>(
+    items: usize,
+    groups: usize,
+    empty: T,
+    add: impl Fn(&mut [T], usize) + Sync,
+    merge: impl Fn(&mut T, &T) + Sync,
+) -> Vec<T> {
+    let parts = rayon::current_num_threads().clamp(1, items.max(1));
+    let per = items.div_ceil(parts).max(1);
+    (0..parts)
+        .into_par_iter()
+        .map(|p| {
+            let mut out = vec![empty; groups];
+            for k in p * per..((p + 1) * per).min(items) {
+                add(&mut out, k);
+            }
+            out
+        })
+        .reduce_with(|mut a, b| {
+            a.par_iter_mut().zip(&b).for_each(|(x, y)| merge(x, y));
+            a
+        })
+        .unwrap_or_else(|| vec![empty; groups])
+}
+
 /// What gathering knows of one group's samples: the box of their probe origins, how many,
 /// and — where they all share one face normal `up` — the lowest origin along it: a probe can
 /// only meet triangles with a vertex above that level.
@@ -321,6 +357,27 @@ impl Gathered {
         level: f32::INFINITY,
         screens: false,
     };
+
+    /// `other`'s samples added: what adding them one by one gives (each field a minimum,
+    /// maximum, sum or "or"; one shared normal only where both parts share it).
+    fn merge(&mut self, other: &Self) {
+        if other.n == 0 {
+            return;
+        }
+        if self.n == 0 {
+            *self = *other;
+            return;
+        }
+        self.lo = self.lo.min(other.lo);
+        self.hi = self.hi.max(other.hi);
+        self.up = match (self.up, other.up) {
+            (Some(a), Some(b)) if a == b => Some(a),
+            _ => None,
+        };
+        self.level = self.level.min(other.level);
+        self.screens |= other.screens;
+        self.n += other.n;
+    }
 
     fn add(&mut self, o: Vec3, ng: Vec3, screens: bool) {
         self.screens |= screens;
@@ -352,13 +409,19 @@ impl Neighbourhoods {
             return None;
         }
         let faces = groups.weight.len();
-        let mut boxes = vec![Gathered::EMPTY; faces];
-        for (k, (s, &f)) in samples.iter().zip(&groups.of).enumerate() {
-            let ng = Vec3::from(s.geo_normal);
-            let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
-            let t = &texels[s.texel as usize];
-            boxes[f as usize].add(o, ng, t.count > 1 && t.first as usize == k);
-        }
+        let boxes = per_group(
+            samples.len(),
+            faces,
+            Gathered::EMPTY,
+            |boxes, k| {
+                let s = &samples[k];
+                let ng = Vec3::from(s.geo_normal);
+                let o = offset_ray_origin(Vec3::from(s.position), ng, scene_scale);
+                let t = &texels[s.texel as usize];
+                boxes[groups.of[k] as usize].add(o, ng, t.count > 1 && t.first as usize == k);
+            },
+            Gathered::merge,
+        );
         let chunks = boxes
             .par_chunks(CHUNK)
             .zip(groups.weight.par_chunks(CHUNK))
@@ -713,6 +776,86 @@ mod validity_test {
                 ..Default::default()
             })
             .collect()
+    }
+
+    /// A group's summary merged from parts is the one made sample by sample, wherever the
+    /// samples are split: boxes, count, lowest level, screening, and the shared normal (kept
+    /// only where every sample has it).
+    #[test]
+    fn gathering_in_parts_is_gathering_in_one() {
+        let mut r = crate::lights::unit_stream(17);
+        let key = |g: &Gathered| {
+            (
+                g.lo.to_array().map(f32::to_bits),
+                g.hi.to_array().map(f32::to_bits),
+                g.n,
+                g.up.map(|u| u.to_array().map(f32::to_bits)),
+                g.level.to_bits(),
+                g.screens,
+            )
+        };
+        let (mut shared, mut mixed) = (0, 0);
+        for case in 0..2000 {
+            let n = 1 + case % 9;
+            let up = Vec3::new(r(), r(), r()).normalize();
+            let samples: Vec<(Vec3, Vec3, bool)> = (0..n)
+                .map(|_| {
+                    let ng = if case % 3 == 0 && r() < 0.3 {
+                        Vec3::Y
+                    } else {
+                        up
+                    };
+                    (Vec3::new(r(), r(), r()) * 4.0 - 2.0, ng, r() < 0.2)
+                })
+                .collect();
+            let mut whole = Gathered::EMPTY;
+            for &(o, ng, sc) in &samples {
+                whole.add(o, ng, sc);
+            }
+            for cut in 0..=n {
+                let (mut a, mut b) = (Gathered::EMPTY, Gathered::EMPTY);
+                for &(o, ng, sc) in &samples[..cut] {
+                    a.add(o, ng, sc);
+                }
+                for &(o, ng, sc) in &samples[cut..] {
+                    b.add(o, ng, sc);
+                }
+                a.merge(&b);
+                assert_eq!(key(&a), key(&whole), "case {case}, cut {cut}");
+            }
+            if whole.up.is_some() {
+                shared += 1;
+            } else {
+                mixed += 1;
+            }
+        }
+        assert!(shared > 500 && mixed > 100, "{shared} {mixed}");
+        // And per_group over any number of threads is the one-by-one sum.
+        let items: Vec<u32> = (0..10_000).map(|k| (k * 7919) % 37).collect();
+        let sums = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                per_group(
+                    items.len(),
+                    37,
+                    (0u32, u32::MAX),
+                    |s, k| {
+                        let g = &mut s[items[k] as usize];
+                        *g = (g.0 + 1, g.1.min(k as u32));
+                    },
+                    |a, b| *a = (a.0 + b.0, a.1.min(b.1)),
+                )
+            })
+        };
+        let one = sums(1);
+        assert_eq!(one.iter().map(|g| g.0).sum::<u32>(), 10_000);
+        assert_eq!(one[0].1, 0);
+        for t in [2, 3, 7] {
+            assert_eq!(sums(t), one, "{t} threads");
+        }
     }
 
     #[test]
