@@ -394,8 +394,8 @@ impl Wide {
     /// that meet the box, a lane holding an inner node is replaced by that node's lanes that
     /// meet it — largest box first — while at most four lanes remain. Every triangle whose box
     /// meets `[lo, hi]` lies under one of them (a node's box holds its subtree's), so a segment
-    /// inside the box meets nothing the entry's lanes do not lead to. Where the root alone has
-    /// more than four lanes meeting the box (never, for a 4-wide root) the root is the entry.
+    /// inside the box meets nothing the entry's lanes do not lead to. A lane whose node has no
+    /// lane meeting the box is dropped when opened; a box that meets nothing gets an empty entry.
     pub fn entry(&self, lo: Vec3A, hi: Vec3A) -> Entry {
         let (lo4, hi4) = (
             lo.to_array().map(Vec4::splat),
