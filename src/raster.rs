@@ -269,17 +269,14 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         .collect();
     let pairs = texel_pairs(&tris, size);
 
-    // Runs of equal texel keys: where each starts (found in parallel, in order), then the
-    // runs as (start, end).
-    let starts: Vec<usize> = (0..pairs.len())
+    // Runs of equal texel keys, one per covered texel: where each starts (found in parallel, in
+    // order), and the end of the last; texel g's pairs are `starts[g]..starts[g + 1]`.
+    let mut starts: Vec<usize> = (0..pairs.len())
         .into_par_iter()
         .filter(|&i| i == 0 || pairs[i].0 != pairs[i - 1].0)
         .collect();
-    let groups: Vec<(usize, usize)> = (0..starts.len())
-        .into_par_iter()
-        .map(|g| (starts[g], starts.get(g + 1).copied().unwrap_or(pairs.len())))
-        .collect();
-    drop(starts);
+    let covered = starts.len();
+    starts.push(pairs.len());
 
     // Texels in chunks of CHUNK, each written straight into its slot of the result: a texel has
     // at most `spt` samples (one where every sub-sample misses), so chunk c's samples fit in
@@ -288,10 +285,10 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     // faults over the cores and copies nothing.
     let spt = samples_per_texel.max(1) as usize;
     const CHUNK: usize = 4096;
-    let mut samples: Vec<Sample> = bytemuck::zeroed_vec(groups.len() * spt);
-    let mut triangles: Vec<u32> = bytemuck::zeroed_vec(groups.len() * spt);
-    let mut texels: Vec<Texel> = bytemuck::zeroed_vec(groups.len());
-    let written: Vec<(usize, Vec<Origin>)> = groups
+    let mut samples: Vec<Sample> = bytemuck::zeroed_vec(covered * spt);
+    let mut triangles: Vec<u32> = bytemuck::zeroed_vec(covered * spt);
+    let mut texels: Vec<Texel> = bytemuck::zeroed_vec(covered);
+    let written: Vec<(usize, Vec<Origin>)> = starts[..covered]
         .par_chunks(CHUNK)
         .zip(samples.par_chunks_mut(CHUNK * spt))
         .zip(triangles.par_chunks_mut(CHUNK * spt))
@@ -302,7 +299,8 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
             let mut origins = Vec::new();
             // Neighbouring texels mostly sample one triangle: its surface is looked up once.
             let mut last: Option<(u32, Surface)> = None;
-            for (k, &(s, e)) in chunk.iter().enumerate() {
+            for (k, &s) in chunk.iter().enumerate() {
+                let e = starts[c * CHUNK + k + 1];
                 let (page, x, y) = unkey(pairs[s].0);
                 let seed = texel_seed(page, x, y);
                 let cands = &pairs[s..e];
@@ -402,11 +400,13 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         let base = t.page as usize * per_page;
         base + (rows.start / BAND_ROWS) as usize..base + rows.end.div_ceil(BAND_ROWS) as usize
     };
-    let bands = tris.iter().map(|t| bands_of(t).end).max().unwrap_or(0);
+    // Each triangle's bands, found once (in parallel).
+    let ranges: Vec<std::ops::Range<usize>> = tris.par_iter().map(bands_of).collect();
+    let bands = ranges.iter().map(|r| r.end).max().unwrap_or(0);
     // Each band's triangles, in triangle order (a counting pass, then a fill).
     let mut start = vec![0u32; bands + 1];
-    for t in tris {
-        for b in bands_of(t) {
+    for r in &ranges {
+        for b in r.clone() {
             start[b + 1] += 1;
         }
     }
@@ -415,8 +415,8 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
     }
     let mut at = start.clone();
     let mut members = vec![0u32; start[bands] as usize];
-    for (ti, t) in tris.iter().enumerate() {
-        for b in bands_of(t) {
+    for (ti, r) in ranges.into_iter().enumerate() {
+        for b in r {
             members[at[b] as usize] = ti as u32;
             at[b] += 1;
         }
