@@ -589,7 +589,9 @@ impl Occluders {
     /// The nearest of the triangles `among` hit in (0, tmax), and its distance (world units):
     /// [`closest`](Self::closest) where the caller knows which triangles can be within reach
     /// ([`triangles_in_box`](Self::triangles_in_box)). Between triangles at exactly one
-    /// distance it names the first in `among`.
+    /// distance it names the first in `among`. The one-ray definition the tests hold
+    /// [`closest_among4`](Self::closest_among4), validity's search, to.
+    #[cfg(test)]
     pub fn closest_among(
         &self,
         origin: Vec3,
@@ -610,8 +612,10 @@ impl Occluders {
         best.map(|(t, i)| (t / self.space, i))
     }
 
-    /// [`closest_among`](Self::closest_among) for four rays from one origin (validity's
-    /// probes), each triangle tested against all four at once: the same answers.
+    /// The nearest of the triangles `among` hit in (0, tmax) along each of four rays from one
+    /// origin (validity's probes), and its distance (world units), each triangle tested against
+    /// all four at once; between triangles at exactly one distance it names the first in
+    /// `among` (as the one-ray `closest_among` the tests compare it with).
     pub fn closest_among4(
         &self,
         origin: Vec3,
