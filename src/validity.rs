@@ -57,8 +57,10 @@ struct Prober<'a> {
     all: &'a Occluders,
     texel_size: f32,
     scene_scale: f32,
-    /// Scratch: the neighbours a sample's probes can reach.
+    /// Scratch: the neighbours a sample's probes can reach, and those of them its group could
+    /// not be certain show it no back face ([`Chunk::reach`]).
     reachable: Vec<u32>,
+    suspects: Vec<u32>,
     cache: Cache,
 }
 
@@ -69,18 +71,22 @@ impl<'a> Prober<'a> {
             texel_size,
             scene_scale,
             reachable: Vec::with_capacity(NEAR_LIMIT),
+            suspects: Vec::with_capacity(NEAR_LIMIT),
             cache: EMPTY,
         }
     }
 
     /// The nearest hit of each probe within `reach` (world units): its distance, and whether
     /// it is a back face (the triangle's winding faces away from the probe). `near` is the
-    /// sample's neighbourhood, if it has one.
+    /// sample's neighbourhood, if it has one. With `backs_only` the caller asks only whether a
+    /// back face is nearest: where no triangle its probes can reach can show the sample a back
+    /// face ([`Occluders::faces_all_of`]), none is, and no probe is traced (every answer None).
     fn hits(
         &mut self,
         s: &Sample,
         local: Local,
         reach: f32,
+        backs_only: bool,
     ) -> [Option<(f32, bool)>; PROBES as usize] {
         let all = self.all;
         let ng = Vec3::from(s.geo_normal);
@@ -89,10 +95,24 @@ impl<'a> Prober<'a> {
         // so only triangles with a vertex above it and within reach can be met.
         let among = local.near.and_then(|(near, data)| {
             let reach = reach * REACH_MARGIN;
-            all.reachable_in(origin, ng, reach, near, data, &mut self.reachable);
+            all.reachable_in(
+                origin,
+                ng,
+                reach,
+                near,
+                data,
+                &mut self.reachable,
+                &mut self.suspects,
+            );
             (self.reachable.len() <= AMONG_LIMIT).then_some(&self.reachable[..])
         });
         if among.is_some_and(|a| a.is_empty()) {
+            return [None; PROBES as usize];
+        }
+        if backs_only
+            && local.near.is_some()
+            && (self.suspects.iter()).all(|&t| all.faces_all_of(t, origin, origin, reach))
+        {
             return [None; PROBES as usize];
         }
         let dirs = probe_dirs(s);
@@ -112,7 +132,10 @@ impl<'a> Prober<'a> {
 
     /// Is the sample inside closed geometry (does a probe's nearest hit show a back face)?
     fn inside(&mut self, s: &Sample, local: Local) -> bool {
-        self.hits(s, local, REACH_TEXELS * self.texel_size)
+        if local.clear {
+            return false;
+        }
+        self.hits(s, local, REACH_TEXELS * self.texel_size, true)
             .iter()
             .any(|h| h.is_some_and(|(_, back)| back))
     }
@@ -122,12 +145,15 @@ impl<'a> Prober<'a> {
     /// is closer than REACH_TEXELS, is the nearest within REACH_TEXELS too: one set of probes
     /// answers both, so a texel with one sample costs PROBES rays, not twice that.
     fn screen(&mut self, s: &Sample, local: Local) -> (bool, bool) {
-        let hits = self.hits(s, local, SCREEN_TEXELS * self.texel_size);
+        if local.clear {
+            // Not inside; "near" so that the texel's other samples decide for themselves (those
+            // of this group at once: it is clear).
+            return (true, false);
+        }
+        let hits = self.hits(s, local, SCREEN_TEXELS * self.texel_size, false);
         let reach = REACH_TEXELS * self.texel_size;
         let near = hits.iter().any(Option::is_some);
-        let inside = hits
-            .iter()
-            .any(|h| h.is_some_and(|(t, back)| back && t < reach));
+        let inside = (hits.iter()).any(|h| h.is_some_and(|(t, back)| back && t < reach));
         (near, inside)
     }
 }
@@ -136,11 +162,14 @@ impl<'a> Prober<'a> {
 type Near<'a> = (&'a [u32], &'a [Reach]);
 
 /// What a sample's probes know of its group: its neighbourhood (where gathered and not
-/// crowded), and where its probes' BVH walks start (where they may take one).
+/// crowded), where its probes' BVH walks start (where they may take one), and whether the
+/// group is clear: no triangle within its reach can show any of its samples a back face, so
+/// none is inside.
 #[derive(Clone, Copy, Default)]
 struct Local<'a> {
     near: Option<Near<'a>>,
     entry: Option<&'a Entry>,
+    clear: bool,
 }
 
 /// Hit-cache slots, one per probe, for a run of neighbouring samples.
@@ -197,20 +226,26 @@ struct Chunk {
     list: Vec<u32>,
     /// For each entry of `list`, its box and its top along the face normal its group's samples
     /// share ([`Occluders::reach_of`]): each sample's filter then costs a box test and a
-    /// comparison per neighbour.
+    /// comparison per neighbour. It also says whether the triangle may show one of the
+    /// group's samples a back face (not certain otherwise: [`Occluders::faces_all_of`] over the
+    /// box of the group's probe origins); only those are looked at again, sample by sample.
     reach: Vec<Reach>,
     start: Vec<u32>,
     crowded: Vec<bool>,
+    /// No triangle of the list can show a sample of the group a back face, or be reached at
+    /// all ([`Occluders::below_all_of`]): every sample of the group is valid.
+    clear: Vec<bool>,
     /// Group `f`'s BVH entry is `entries[entry_of[f]]` (none: `u32::MAX`). Groups whose
     /// samples may probe the BVH (crowded, too small to gather, or long lists) have one.
     entries: Vec<Entry>,
     entry_of: Vec<u32>,
 }
 
-/// What gathering made of one group: a list (in the caller's buffer), or none (crowded, or too
-/// small to be worth a query); either way perhaps an entry for its BVH probes.
+/// What gathering made of one group: a list (in the caller's buffer, with each triangle's
+/// "may show a back face" in the second) and whether the group is clear, or none (crowded, or
+/// too small to be worth a query); either way perhaps an entry for its BVH probes.
 enum Gather {
-    List(Option<Entry>),
+    List { entry: Option<Entry>, clear: bool },
     Crowded(Option<Entry>),
 }
 
@@ -425,19 +460,24 @@ impl Neighbourhoods {
         let chunks = boxes
             .par_chunks(CHUNK)
             .zip(groups.weight.par_chunks(CHUNK))
-            .map_init(Vec::new, |out, (boxes, weights)| {
+            .map_init(Default::default, |(out, backs), (boxes, weights)| {
                 let mut c = Chunk::default();
                 for (g, &weight) in boxes.iter().zip(weights) {
                     c.start.push(c.list.len() as u32);
-                    let entry = match Self::group(g, weight, all, texel_size, out) {
-                        Gather::List(entry) => {
+                    let entry = match Self::group(g, weight, all, texel_size, out, backs) {
+                        Gather::List { entry, clear } => {
                             c.list.extend_from_slice(out);
-                            c.reach.extend(out.iter().map(|&t| all.reach_of(t, g.up)));
+                            c.reach.extend(
+                                (out.iter().zip(backs.iter()))
+                                    .map(|(&t, &back)| all.reach_of(t, g.up, back)),
+                            );
                             c.crowded.push(false);
+                            c.clear.push(clear);
                             entry
                         }
                         Gather::Crowded(entry) => {
                             c.crowded.push(true);
+                            c.clear.push(false);
                             entry
                         }
                     };
@@ -457,13 +497,15 @@ impl Neighbourhoods {
     }
 
     /// One group's neighbours, left in `out`, unless it is crowded or too small to gather;
-    /// with an entry for its BVH probes where some may take the BVH.
+    /// with an entry for its BVH probes where some may take the BVH. `backs[k]`: may `out[k]`
+    /// show one of the group's samples a back face?
     fn group(
         g: &Gathered,
         weight: u32,
         all: &Occluders,
         texel_size: f32,
         out: &mut Vec<u32>,
+        backs: &mut Vec<bool>,
     ) -> Gather {
         let Gathered {
             lo,
@@ -474,8 +516,12 @@ impl Neighbourhoods {
             screens,
         } = *g;
         out.clear();
+        backs.clear();
         if n == 0 {
-            return Gather::List(None);
+            return Gather::List {
+                entry: None,
+                clear: true,
+            };
         }
         let ulps = lo.abs().max(hi.abs()).max_element() * (8.0 * f32::EPSILON);
         let reach = texel_size * if screens { SCREEN_TEXELS } else { REACH_TEXELS };
@@ -501,12 +547,19 @@ impl Neighbourhoods {
         if out.len() > NEAR_LIMIT {
             return Gather::Crowded(entry());
         }
+        // Which of them may show a sample a back face (the probe origins' own box, not grown).
+        let (olo, ohi) = (g.lo, g.hi);
+        backs.extend(out.iter().map(|&t| !all.faces_all_of(t, olo, ohi, reach)));
+        let clear = (out.iter().zip(backs.iter())).all(|(&t, &back)| {
+            !back || up.is_some_and(|u| all.below_all_of(t, u, olo, ohi, level))
+        });
         // A sample may still find more than AMONG_LIMIT of them within its reach.
-        Gather::List(if out.len() > AMONG_LIMIT {
+        let entry = if out.len() > AMONG_LIMIT {
             entry()
         } else {
             None
-        })
+        };
+        Gather::List { entry, clear }
     }
 
     fn of(&self, group: u32) -> Local<'_> {
@@ -516,6 +569,7 @@ impl Neighbourhoods {
         Local {
             near: (!c.crowded[f]).then(|| (&c.list[run.clone()], &c.reach[run])),
             entry: c.entries.get(c.entry_of[f] as usize),
+            clear: c.clear[f],
         }
     }
 }
@@ -666,7 +720,7 @@ mod validity_test {
     }
 
     /// A floor of 200 triangles under 150 small triangles at random places and tilts (some
-    /// crossing the floor), and samples on the floor grouped by cell.
+    /// crossing the floor) over seven tenths of it, and samples on the floor grouped by cell.
     fn cluttered_floor() -> (Vec<[Vec3; 3]>, Vec<Sample>, Vec<u32>) {
         let mut r = crate::lights::unit_stream(7);
         let mut tris = Vec::new();
@@ -679,8 +733,9 @@ mod validity_test {
                 tris.push([a, d, c]);
             }
         }
+        // The clutter leaves the strip x > 0.4 bare.
         for _ in 0..150 {
-            let c = Vec3::new(r() * 2.0 - 1.0, r() * 0.15 - 0.03, r() * 2.0 - 1.0);
+            let c = Vec3::new(r() * 1.4 - 1.0, r() * 0.15 - 0.03, r() * 2.0 - 1.0);
             let mut v = || c + (Vec3::new(r(), r(), r()) - 0.5) * 0.12;
             tris.push([v(), v(), v()]);
         }
@@ -880,6 +935,7 @@ mod validity_test {
         // And a group per sample: too small to gather, every probe walks the BVH from its
         // group's entry.
         let alone = Groups::per_triangle(&(0..samples.len() as u32).collect::<Vec<_>>());
+        let (mut insides, mut clear, mut skipped) = (0, 0, 0);
         for (samples, groups, gathered) in [
             (&samples, &by_cell, true),
             (&on_one, &tiled, true),
@@ -892,18 +948,39 @@ mod validity_test {
                 let near = Neighbourhoods::gather(samples, &runs, groups, &all, texel_size, scale)
                     .unwrap();
                 let (mut hits, mut among, mut none, mut entered) = (0, 0, 0, 0);
-                let (mut local, mut bvh) =
-                    (Prober::new(&all, 1.0, scale), Prober::new(&all, 1.0, scale));
+                let (mut local, mut bvh) = (
+                    Prober::new(&all, texel_size, scale),
+                    Prober::new(&all, texel_size, scale),
+                );
                 for (k, (s, &g)) in samples.iter().zip(&groups.of).enumerate() {
                     let screens = pairs && k % 2 == 0;
                     let reach = texel_size * if screens { SCREEN_TEXELS } else { REACH_TEXELS };
                     let here = near.of(g);
-                    let got = local.hits(s, here, reach);
-                    let want = bvh.hits(s, Local::default(), reach);
+                    let got = local.hits(s, here, reach, false);
+                    let want = bvh.hits(s, Local::default(), reach, false);
                     let bits =
                         |h: [Option<(f32, bool)>; 4]| h.map(|h| h.map(|(t, b)| (t.to_bits(), b)));
                     assert_eq!(bits(got), bits(want), "sample {k} at {:?}", s.position);
                     hits += want.iter().flatten().count();
+                    // What validity asks gets the same answer, probes skipped or not: from a
+                    // clear group, or where no reachable triangle can show a back face.
+                    if screens {
+                        let (g, w) = (local.screen(s, here), bvh.screen(s, Local::default()));
+                        assert_eq!(g.1, w.1, "sample {k}");
+                        assert!(g.0 || !w.0, "sample {k}: near only where unsure");
+                    } else {
+                        let inside = bvh.inside(s, Local::default());
+                        assert_eq!(local.inside(s, here), inside, "sample {k}");
+                        insides += inside as usize;
+                    }
+                    if here.clear {
+                        clear += 1;
+                    } else if here.near.is_some()
+                        && want.iter().flatten().count() > 0
+                        && local.hits(s, here, reach, true).iter().all(Option::is_none)
+                    {
+                        skipped += 1;
+                    }
                     let walked = if here.near.is_some() {
                         if local.reachable.is_empty() {
                             none += 1;
@@ -927,6 +1004,12 @@ mod validity_test {
                 }
             }
         }
+        // Some samples are inside, some groups clear, some probes skipped.
+        assert!(insides > 100, "{insides} inside");
+        assert!(
+            clear > 1000 && skipped > 50,
+            "{clear} clear, {skipped} skipped"
+        );
     }
 
     /// A closed cube of half-side `h` at the origin, wound to face outwards.

@@ -134,7 +134,14 @@ pub struct Reach {
     /// max over the vertices of v · up; NaN where there is no one normal.
     top: f32,
     scale: f32,
+    /// May it show one of the neighbourhood's samples a back face (the caller's judgement)?
+    back: bool,
 }
+
+/// How far in front of its plane a point must lie, as a fraction of the coordinates'
+/// magnitude, for [`Occluders::faces_all_of`] to be certain a ray from it cannot meet the
+/// triangle from behind: 2^-14, 2^10 times f32's ε (the rounding it must outweigh is a few ε).
+pub const FACING_MARGIN: f32 = 1.0 / 16384.0;
 
 /// Box queries (validity's neighbourhoods) run on a binary BVH: the tree itself for
 /// [`Layout::Binary`], the one a 4-wide tree or a CWBVH was collapsed from (kept) otherwise.
@@ -512,8 +519,9 @@ impl Occluders {
     }
 
     /// What [`reachable_in`](Self::reachable_in) needs of triangle `i`, computed once for a
-    /// neighbourhood whose probes all leave faces with normal `up` (or any normal, `None`).
-    pub fn reach_of(&self, i: u32, up: Option<Vec3>) -> Reach {
+    /// neighbourhood whose probes all leave faces with normal `up` (or any normal, `None`);
+    /// `back`: may it show one of the neighbourhood's samples a back face?
+    pub fn reach_of(&self, i: u32, up: Option<Vec3>, back: bool) -> Reach {
         let [a, b, c] = self.tris[i as usize];
         let top = up.map_or(f32::NAN, |u| {
             let u = Vec3A::from(u);
@@ -524,7 +532,63 @@ impl Occluders {
             hi: a.max(b).max(c),
             top,
             scale: a.abs().max(b.abs()).max(c.abs()).max_element(),
+            back,
         }
+    }
+
+    /// Certain that no ray from a point of the box `[lo, hi]` (world units) meets triangle `i`
+    /// from behind within `reach` — from behind as validity's back test computes it: the
+    /// rounded normal `(b − a) × (c − a)` has a positive dot product with the ray. A ray can
+    /// only meet a plane it starts in front of heading against the normal; this holds where
+    /// every point of the box lies in front of the triangle's plane by more than
+    /// [`FACING_MARGIN`] of the coordinates' magnitude (times the edges' lengths, so slivers,
+    /// whose rounded normal may point anywhere, need more), far beyond the rounding of the
+    /// normal, of the hit and of this test. False (not certain) near the plane and for NaN.
+    pub fn faces_all_of(&self, i: u32, lo: Vec3, hi: Vec3, reach: f32) -> bool {
+        let (lo, hi) = (Vec3A::from(lo * self.space), Vec3A::from(hi * self.space));
+        let [a, b, c] = self.tris[i as usize];
+        let (e1, e2) = (b - a, c - a);
+        let n = e1.cross(e2);
+        let (mid, half) = ((lo + hi) * 0.5, (hi - lo) * 0.5);
+        // The least of n · (p − a) over the box's points p.
+        let nearest = n.dot(mid - a) - n.abs().dot(half);
+        let magnitude = a
+            .abs()
+            .max(b.abs())
+            .max(c.abs())
+            .max(lo.abs())
+            .max(hi.abs());
+        let magnitude = magnitude.max_element() + reach * self.space;
+        nearest > FACING_MARGIN * magnitude * (e1.length() * e2.length())
+    }
+
+    /// Certain that [`reachable`](Self::reachable)'s vertex test (and so
+    /// [`reachable_in`](Self::reachable_in)) rejects triangle `i` for every origin `o` in the
+    /// box `[lo, hi]` (world units) whose level `o · up`, rounded as validity computes it
+    /// (`Vec3::dot`, world units), is at least `level`: every vertex lies below each such
+    /// origin's plane by more than the rounding of the test's `(v − o) · up` and of the level.
+    /// Worked in f64 against those f32 error bounds (2ε and 3ε per term: γ₃ and the
+    /// subtraction's rounding), so it holds whatever the rounding. Where `up` is an axis,
+    /// nothing rounds but the level, and a triangle in the plane the origins were offset off
+    /// ([`offset_ray_origin`]: a floor's neighbouring triangles) is rejected.
+    pub fn below_all_of(&self, i: u32, up: Vec3, lo: Vec3, hi: Vec3, level: f32) -> bool {
+        let eps = f32::EPSILON as f64;
+        let s = self.space as f64;
+        let u = up.as_dvec3();
+        let (lo, hi) = (lo.as_dvec3() * s, hi.as_dvec3() * s);
+        let far = lo.abs().max(hi.abs());
+        let least = level as f64 * s - 2.0 * eps * u.abs().dot(far);
+        let highest = self.tris[i as usize]
+            .iter()
+            .map(|v| {
+                let v = Vec3::from(*v).as_dvec3();
+                let spread = (v - lo).abs().max((v - hi).abs());
+                v.dot(u) + 3.0 * eps * u.abs().dot(spread)
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        // f64's own rounding, far below f32's.
+        let slack = 1e-12 * (far.max_element() + highest.abs());
+        highest + slack < least
     }
 
     /// [`reachable`](Self::reachable) with each triangle's box and highest vertex along `up`
@@ -532,7 +596,9 @@ impl Occluders {
     /// triangles, bit for bit. The box gap is the same arithmetic (subtracting the origin is
     /// monotonic, so the box of the shifted vertices is the shifted box, exactly); the plane test
     /// compares the precomputed top with the origin's level and, only where the two are within
-    /// rounding of each other, redoes the per-vertex test.
+    /// rounding of each other, redoes the per-vertex test. Those of them whose data says they
+    /// may show a back face also go to `suspects` (cleared first).
+    #[allow(clippy::too_many_arguments)]
     pub fn reachable_in(
         &self,
         origin: Vec3,
@@ -541,8 +607,10 @@ impl Occluders {
         among: &[u32],
         data: &[Reach],
         out: &mut Vec<u32>,
+        suspects: &mut Vec<u32>,
     ) {
         out.clear();
+        suspects.clear();
         let o = Vec3A::from(origin * self.space);
         let up = Vec3A::from(up);
         let r = reach * self.space;
@@ -567,6 +635,9 @@ impl Occluders {
             };
             if above {
                 out.push(i);
+                if d.back {
+                    suspects.push(i);
+                }
             }
         }
     }
@@ -966,20 +1037,196 @@ mod bvh_test {
         }
         let occ = Occluders::build(&tris, Layout::Binary, BuildQuality::Medium);
         let all: Vec<u32> = (0..occ.tris.len() as u32).collect();
-        let shared: Vec<Reach> = all.iter().map(|&i| occ.reach_of(i, Some(up))).collect();
-        let none: Vec<Reach> = all.iter().map(|&i| occ.reach_of(i, None)).collect();
+        // Every third triangle flagged as one that may show a back face.
+        let flag = |i: u32| i.is_multiple_of(3);
+        let shared: Vec<Reach> = (all.iter())
+            .map(|&i| occ.reach_of(i, Some(up), flag(i)))
+            .collect();
+        let none: Vec<Reach> = all
+            .iter()
+            .map(|&i| occ.reach_of(i, None, flag(i)))
+            .collect();
         let (mut want, mut got, mut got_none) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut sus, mut sus_none) = (Vec::new(), Vec::new());
         let mut kept = 0;
         for _ in 0..300 {
             let o = on(base + Vec3::new(r(), r(), r()) * 4.0);
             occ.reachable(o, up, 0.8, &all, &mut want);
-            occ.reachable_in(o, up, 0.8, &all, &shared, &mut got);
-            occ.reachable_in(o, up, 0.8, &all, &none, &mut got_none);
+            occ.reachable_in(o, up, 0.8, &all, &shared, &mut got, &mut sus);
+            occ.reachable_in(o, up, 0.8, &all, &none, &mut got_none, &mut sus_none);
             assert_eq!(got, want);
             assert_eq!(got_none, want);
+            // The suspects are the kept triangles flagged, in order.
+            let flagged: Vec<u32> = want.iter().copied().filter(|&i| flag(i)).collect();
+            assert_eq!(sus, flagged);
+            assert_eq!(sus_none, flagged);
             kept += want.len();
         }
         assert!(kept > 1000, "{kept}");
+    }
+
+    /// Where `faces_all_of` is certain, no ray from the box that meets the triangle meets it
+    /// from behind (validity's back test, on the normal as it rounds) — tried at every scale,
+    /// on slivers, from origins a hair in front of the plane and along it, and with grazing
+    /// rays; and it is certain often, and never for a point behind the plane.
+    #[test]
+    fn a_triangle_certain_to_face_a_box_is_never_met_from_behind() {
+        let mut r = crate::lights::unit_stream(41);
+        let (mut certain, mut met) = (0, 0);
+        for (scale, base) in [
+            (1e-3f32, Vec3::ZERO),
+            (1.0, Vec3::new(0.3, -0.2, 0.1)),
+            (1.0, Vec3::new(-3000.0, 700.0, 2500.0)),
+            (1e4, Vec3::new(2e5, -1e5, 3e4)),
+        ] {
+            let mut tris: Vec<[Vec3; 3]> = bvh_test::soup(60, scale, scale, &mut r)
+                .into_iter()
+                .map(|t| t.map(|v| v + base))
+                .collect();
+            // Slivers: the third vertex a hair off the first edge.
+            for _ in 0..20 {
+                let a = base + Vec3::new(r(), r(), r()) * scale;
+                let e = (Vec3::new(r(), r(), r()) - 0.5) * scale;
+                let off = Vec3::new(r(), r(), r()) * scale * 1e-6;
+                tris.push([a, a + e, a + e * 0.5 + off]);
+            }
+            let occ = Occluders::build(&tris, Layout::Binary, BuildQuality::Medium);
+            let reach = 0.3 * scale;
+            for i in 0..occ.tris.len() as u32 {
+                let [a, b, c] = tris[i as usize];
+                let n = (b - a).cross(c - a);
+                if n.length() == 0.0 {
+                    continue;
+                }
+                let n = n.normalize();
+                for k in 0..24 {
+                    // A box round a point of the triangle's plane, lifted in front of it or
+                    // behind it by 10^-9 to 10^-1 of the scale.
+                    let (u, v) = (r(), r() * (1.0 - r()));
+                    let p = a + (b - a) * u * (1.0 - v) + (c - a) * v;
+                    let lift = scale * 10f32.powf(-9.0 + 8.0 * r());
+                    let side = if k % 4 == 3 { -1.0 } else { 1.0 };
+                    let centre = p + n * (lift * side);
+                    // Points, boxes in front, and boxes that may cross the plane.
+                    let size = [0.5, 0.0, 3.0, 0.5][k % 4];
+                    let half = Vec3::new(r(), r(), r()) * lift * size;
+                    let (lo, hi) = (centre - half, centre + half);
+                    let sure = occ.faces_all_of(i, lo, hi, reach);
+                    // A corner behind the plane (in f64): never certain.
+                    let behind = (0..8).any(|m| {
+                        let q = Vec3::select(
+                            glam::BVec3::new(m & 1 != 0, m & 2 != 0, m & 4 != 0),
+                            hi,
+                            lo,
+                        );
+                        let (q, a64) = (q.as_dvec3(), a.as_dvec3());
+                        (b.as_dvec3() - a64).cross(c.as_dvec3() - a64).dot(q - a64) <= 0.0
+                    });
+                    if side < 0.0 || behind {
+                        assert!(!sure, "certain of a box behind triangle {i}");
+                        continue;
+                    }
+                    if !sure {
+                        continue;
+                    }
+                    certain += 1;
+                    for j in 0..16 {
+                        let o = lo + (hi - lo) * Vec3::new(r(), r(), r());
+                        // Random directions, and grazing ones: at the plane a hair towards it.
+                        let d = if j % 2 == 0 {
+                            (Vec3::new(r(), r(), r()) - 0.5).normalize()
+                        } else {
+                            let q = a + (b - a) * r() * 0.5 + (c - a) * r() * 0.5;
+                            ((q - o).normalize() - n * 1e-7).normalize()
+                        };
+                        if occ.closest_among(o, d, reach, &[i]).is_some() {
+                            met += 1;
+                            let [ta, tb, tc] = occ.tris[i as usize];
+                            let back = Vec3::from((tb - ta).cross(tc - ta)).dot(d) > 0.0;
+                            assert!(!back, "triangle {i} met from behind from {o:?}");
+                        }
+                    }
+                }
+            }
+        }
+        assert!(certain > 500 && met > 2000, "{certain} certain, {met} met");
+    }
+
+    /// Where `below_all_of` is certain, `reachable` (the vertex test) keeps the triangle for
+    /// no origin in the box at or above the level; it is certain of a floor's neighbouring
+    /// triangles from origins offset off the floor (an axis as the normal), and never of a
+    /// triangle with a vertex above the origins.
+    #[test]
+    fn a_triangle_certain_to_lie_below_is_never_reachable() {
+        let mut r = crate::lights::unit_stream(42);
+        let mut certain = 0;
+        for (up, base, scale) in [
+            (Vec3::Y, Vec3::new(0.25, 0.0, -0.5), 1.0f32),
+            (Vec3::Y, Vec3::new(-3000.0, 700.0, 2500.0), 10.0),
+            (Vec3::NEG_Z, Vec3::new(1e-3, 2e-3, 5e-4), 1e-3),
+            (
+                Vec3::new(-0.2, 0.95, 0.1).normalize(),
+                Vec3::new(40.0, 7.0, -12.0),
+                1.0,
+            ),
+        ] {
+            let (t, b) = crate::lights::orthonormal_basis(up);
+            let on = |x: f32, y: f32| base + (t * x + b * y) * scale;
+            // Triangles of the plane, a hair and well below it, and a hair above it.
+            let mut tris = Vec::new();
+            let mut lifts = Vec::new();
+            for k in 0..200 {
+                let (x, y) = (r() * 4.0 - 2.0, r() * 4.0 - 2.0);
+                let lift = [0.0, -1e-6, -1e-2, 1e-6, 1e-3][k % 5] * scale;
+                tris.push([on(x, y), on(x + 0.3, y), on(x, y + 0.3)].map(|v| v + up * lift));
+                lifts.push(lift);
+            }
+            let occ = Occluders::build(&tris, Layout::Binary, BuildQuality::Medium);
+            let world = 8.0 * scale + base.abs().max_element();
+            for g in 0..40 {
+                // A group's probe origins: points of the plane offset off it, as validity's.
+                let (cx, cy) = (r() * 3.0 - 1.5, r() * 3.0 - 1.5);
+                // Or lifted a hair off it, 10^-8 to 10^-5 of the coordinates: the rounding
+                // of the vertex test is then what decides.
+                let hair = |h: f32| h * world * 10f32.powf(-8.0 + 3.0 * h);
+                let origins: Vec<Vec3> = (0..8)
+                    .map(|_| {
+                        let p = on(cx + r() * 0.4, cy + r() * 0.4);
+                        if g % 2 == 0 {
+                            offset_ray_origin(p, up, world)
+                        } else {
+                            p + up * hair(r())
+                        }
+                    })
+                    .collect();
+                let lo = origins.iter().fold(Vec3::INFINITY, |m, &o| m.min(o));
+                let hi = origins.iter().fold(Vec3::NEG_INFINITY, |m, &o| m.max(o));
+                let level = origins
+                    .iter()
+                    .map(|o| o.dot(up))
+                    .fold(f32::INFINITY, f32::min);
+                let mut out = Vec::new();
+                for (i, &lift) in lifts.iter().enumerate() {
+                    let sure = occ.below_all_of(i as u32, up, lo, hi, level);
+                    // (A lift of 10^-6 may still lie below the offset origins.)
+                    if lift >= 1e-3 * scale {
+                        assert!(!sure, "certain of a triangle above the origins");
+                    }
+                    if g % 2 == 0 && lift == 0.0 && up.abs().max_element() == 1.0 {
+                        assert!(sure, "a triangle of the floor, from origins offset off it");
+                    }
+                    if !sure {
+                        continue;
+                    }
+                    certain += 1;
+                    for &o in &origins {
+                        occ.reachable(o, up, 1e3 * scale, &[i as u32], &mut out);
+                        assert!(out.is_empty(), "triangle {i} reachable from {o:?}");
+                    }
+                }
+            }
+        }
+        assert!(certain > 5000, "{certain}");
     }
 
     #[test]
