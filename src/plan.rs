@@ -463,9 +463,12 @@ pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> Ligh
             let chunk = &samples[t * TILE..((t + 1) * TILE).min(samples.len())];
             let mut lo = Vec3::splat(f32::INFINITY);
             let mut hi = Vec3::splat(f32::NEG_INFINITY);
+            let (mut nlo, mut nhi) = (lo, hi);
             for s in chunk {
                 lo = lo.min(Vec3::from(s.position));
                 hi = hi.max(Vec3::from(s.position));
+                nlo = nlo.min(Vec3::from(s.normal));
+                nhi = nhi.max(Vec3::from(s.normal));
             }
             let centre = (lo + hi) * 0.5;
             let half = (hi - lo).length() * 0.5;
@@ -476,7 +479,10 @@ pub fn light_tiles(samples: &[Sample], lights: &[LightData], cull: bool) -> Ligh
                     .into_iter()
                     .map(|k| bounded[k].0),
             );
-            list.retain(|&i| reaches(&lights[i as usize], lo, hi, centre, half));
+            list.retain(|&i| {
+                let l = &lights[i as usize];
+                reaches(l, lo, hi, centre, half) && above_horizon(l, (lo, hi), (nlo, nhi))
+            });
             list.sort_unstable();
             list
         })
@@ -504,6 +510,41 @@ fn range_box(l: &LightData) -> Option<Aabb> {
         (p - Vec3::splat(l.range)).into(),
         (p + Vec3::splat(l.range)).into(),
     ))
+}
+
+/// How far below every sample's horizon a light must be, relative to its distance, for
+/// [`above_horizon`] to be sure: far above the rounding of N·L (a few ε).
+const HORIZON_MARGIN: f64 = 1e-5;
+
+/// Can a point-like light (point, spot or directional, radius 0) be above the horizon of any of
+/// a tile's samples — positions in the box `pos`, shading normals (unit) componentwise within
+/// `normals` — so that N·L > 0 for one of them? False only where interval arithmetic (f64) puts
+/// n·(L − p) below −[`HORIZON_MARGIN`]·|L − p| for every such sample: then each sample's N·L,
+/// as `lights::unshadowed` computes it, is ≤ 0 and the light's term is exactly 0 (its
+/// attenuation and cone are finite: `min_dist` > 0), so leaving it out of the tile's list
+/// changes no bit. A sphere light (radius > 0) lights samples it is partly below the horizon
+/// of, and is always kept.
+fn above_horizon(l: &LightData, pos: (Vec3, Vec3), normals: (Vec3, Vec3)) -> bool {
+    // (NaN compares as neither: kept.)
+    let clamp_sq = l.min_dist * l.min_dist;
+    if l.radius > 0.0 || clamp_sq.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+        return true;
+    }
+    let (nlo, nhi) = (normals.0.as_dvec3(), normals.1.as_dvec3());
+    // The largest product of an interval [a, b] of n_i with one [c, d] of (L − p)_i.
+    let most = |a: f64, b: f64, c: f64, d: f64| (a * c).max(a * d).max(b * c).max(b * d);
+    let (v_lo, v_hi, dist) = if l.kind == lights::KIND_DIRECTIONAL {
+        let v = -Vec3::from(l.direction).as_dvec3();
+        (v, v, 1.0)
+    } else {
+        let p = Vec3::from(l.position).as_dvec3();
+        let (v_lo, v_hi) = (p - pos.1.as_dvec3(), p - pos.0.as_dvec3());
+        (v_lo, v_hi, v_lo.abs().max(v_hi.abs()).length())
+    };
+    let upper = most(nlo.x, nhi.x, v_lo.x, v_hi.x)
+        + most(nlo.y, nhi.y, v_lo.y, v_hi.y)
+        + most(nlo.z, nhi.z, v_lo.z, v_hi.z);
+    upper.partial_cmp(&(-HORIZON_MARGIN * dist)) != Some(std::cmp::Ordering::Less)
 }
 
 /// Can the light reach any point of the box? Conservative.
@@ -534,4 +575,101 @@ fn reaches(l: &LightData, lo: Vec3, hi: Vec3, centre: Vec3, half: f32) -> bool {
         }
     }
     true
+}
+
+#[cfg(test)]
+mod plan_test {
+    use super::*;
+
+    /// Where `above_horizon` says no, every sample of the tile gets exactly zero from the light
+    /// (`lights::unshadowed` as the backends call it); tiles of one normal and of curved patches,
+    /// lights just below and far below their horizon, point, spot and directional; and it says
+    /// no often, and never for a light some sample has above its horizon.
+    #[test]
+    fn a_light_below_every_samples_horizon_adds_exactly_nothing() {
+        let mut r = crate::lights::unit_stream(77);
+        let (mut culled, mut kept_up) = (0, 0);
+        for tile in 0..3000 {
+            let base = Vec3::new(r() - 0.5, r() - 0.5, r() - 0.5) * [1e-2, 10.0, 3e3][tile % 3];
+            let size = base.abs().max_element().max(1e-3) * 0.05;
+            let n0 = (Vec3::new(r(), r(), r()) - 0.5).normalize();
+            let curved = tile % 2 == 0;
+            let (tu, tv) = crate::lights::orthonormal_basis(n0);
+            let samples: Vec<(Vec3, Vec3)> = (0..TILE)
+                .map(|_| {
+                    // On the plane through `base` with normal n0 (a face, or a patch of one).
+                    let p = base + (tu * (r() - 0.5) + tv * (r() - 0.5)) * size;
+                    let wobble = if curved { 0.3 } else { 0.0 };
+                    let n = (n0 + (Vec3::new(r(), r(), r()) - 0.5) * wobble).normalize();
+                    (p, n)
+                })
+                .collect();
+            let fold = |f: fn(Vec3, Vec3) -> Vec3, init: f32, k: usize| {
+                samples.iter().fold(Vec3::splat(init), |m, s| {
+                    f(m, if k == 0 { s.0 } else { s.1 })
+                })
+            };
+            let pos = (
+                fold(Vec3::min, f32::INFINITY, 0),
+                fold(Vec3::max, f32::NEG_INFINITY, 0),
+            );
+            let nrm = (
+                fold(Vec3::min, f32::INFINITY, 1),
+                fold(Vec3::max, f32::NEG_INFINITY, 1),
+            );
+            // A light on the tile's back side, from a hair to far below its plane; a hair
+            // above it; or anywhere.
+            let hair = 10f32.powf(-6.0 + 6.0 * r()) * size;
+            let across = (Vec3::new(r(), r(), r()) - 0.5) * size * 10.0;
+            let at = match tile % 5 {
+                4 => base + (Vec3::new(r(), r(), r()) - 0.5) * size * 20.0,
+                3 => base + n0 * hair + across,
+                _ => base - n0 * hair + across,
+            };
+            let mut l: LightData = bytemuck::Zeroable::zeroed();
+            l.kind = [
+                lights::KIND_POINT,
+                lights::KIND_SPOT,
+                lights::KIND_DIRECTIONAL,
+            ][tile % 3];
+            l.position = at.to_array();
+            l.direction = if l.kind == lights::KIND_DIRECTIONAL {
+                // Towards the light: from below the plane, a hair above it, or anywhere.
+                let towards = match tile % 5 {
+                    4 => (Vec3::new(r(), r(), r()) - 0.5).normalize(),
+                    3 => (n0 * hair / size + tu).normalize(),
+                    _ => (-n0 * hair / size + tu).normalize(),
+                };
+                (-towards).to_array()
+            } else {
+                (-n0).to_array()
+            };
+            l.radiant = [1.0, 2.0, 3.0];
+            l.cone_scale = 1.0;
+            l.cone_offset = 1.0;
+            l.min_dist = 1e-4 * size;
+            let lit = samples.iter().any(|&(p, n)| {
+                let (to_light, d) = lights::light_vector(&l, p);
+                lights::unshadowed(&l, n, to_light, d) != Vec3::ZERO
+            });
+            if above_horizon(&l, pos, nrm) {
+                kept_up += lit as usize;
+                continue;
+            }
+            culled += 1;
+            assert!(!lit, "tile {tile}: a culled light lights a sample");
+        }
+        assert!(
+            culled > 1000 && kept_up > 100,
+            "{culled} culled, {kept_up} kept and lit"
+        );
+        // A sphere light is always kept (it lights samples it is partly below the horizon of).
+        let mut l: LightData = bytemuck::Zeroable::zeroed();
+        (l.position, l.radius, l.min_dist) = ([0.0, -1.0, 0.0], 0.5, 1e-4);
+        assert!(above_horizon(
+            &l,
+            (Vec3::ZERO, Vec3::ZERO),
+            (Vec3::Y, Vec3::Y)
+        ));
+    }
 }

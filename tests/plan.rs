@@ -139,6 +139,61 @@ fn range_lights_are_culled_and_match_brute_force() {
     assert!(culled.iter().all(|r| r.counters.shadow_rays == 0));
 }
 
+/// Lights under the floor are below every floor sample's horizon: the tiles leave them out (far
+/// fewer evaluations), and the lightmap is the brute-force one, bit for bit on the CPU.
+#[test]
+fn lights_below_the_horizon_are_culled_and_match_brute_force() {
+    let d = tmpdir("plan-horizon");
+    let mut s = SceneBuilder::default();
+    s.add(floor(2.0, 0.0));
+    s.add(boxm(Vec3::new(-0.3, 0.0, -0.3), Vec3::new(0.3, 0.5, 0.3)));
+    for (k, y) in [1.5f32, 2.0, 2.5, -0.5, -1.0, -1.5].into_iter().enumerate() {
+        let x = k as f32 * 0.3 - 0.75;
+        s.light(
+            json!({"type": "point", "intensity": 3.0}),
+            Vec3::new(x, y, 0.2),
+            None,
+        );
+    }
+    s.light(
+        json!({"type": "directional", "intensity": 2.0}),
+        Vec3::ZERO,
+        // Shining upwards: below every floor sample's horizon.
+        Some(Vec3::new(0.2, 1.0, 0.1)),
+    );
+    let p = d.join("horizon.gltf");
+    s.write_gltf(&p);
+    let culled = bake_each(&job(&p, &d));
+    let mut brute_job = job(&p, &d);
+    brute_job.overrides.no_cull = true;
+    let brute = bake_in_memory(&brute_job);
+    for r in &culled {
+        assert!(
+            r.counters.light_evaluations * 4 < brute.counters.light_evaluations * 3,
+            "{}: {} of {} evaluations",
+            r.backend,
+            r.counters.light_evaluations,
+            brute.counters.light_evaluations
+        );
+        assert_eq!(r.values.len(), brute.values.len());
+        if r.backend == "cpu" {
+            assert_eq!(r.values, brute.values, "culled and brute force differ");
+        } else {
+            let worst = (r.values.iter().zip(&brute.values))
+                .flat_map(|(a, b)| (0..3).map(move |c| rel(a[c], b[c])))
+                .fold(0.0, f32::max);
+            assert!(
+                worst <= 1e-6,
+                "{}: culled vs brute force {worst}",
+                r.backend
+            );
+        }
+    }
+    // Something is lit, and the lights below are what the tiles dropped.
+    assert!(brute.values.iter().any(|v| v[0] > 0.0));
+    assert!(brute.counters.light_evaluations > 0);
+}
+
 /// `cast_shadows: false` on a light and on a node: no rays for them, and the texels they would
 /// have shadowed are lit.
 #[test]
