@@ -114,12 +114,7 @@ fn range_lights_are_culled_and_match_brute_force() {
             r.counters.light_evaluations
         );
         assert_eq!(r.values.len(), brute.values.len());
-        let worst = r
-            .values
-            .iter()
-            .zip(&brute.values)
-            .flat_map(|(a, b)| (0..3).map(move |c| rel(a[c], b[c])))
-            .fold(0.0, f32::max);
+        let worst = worst_rel(&r.values, &brute.values);
         assert!(
             worst <= 1e-6,
             "{}: culled vs brute force {worst}",
@@ -179,9 +174,7 @@ fn lights_below_the_horizon_are_culled_and_match_brute_force() {
         if r.backend == "cpu" {
             assert_eq!(r.values, brute.values, "culled and brute force differ");
         } else {
-            let worst = (r.values.iter().zip(&brute.values))
-                .flat_map(|(a, b)| (0..3).map(move |c| rel(a[c], b[c])))
-                .fold(0.0, f32::max);
+            let worst = worst_rel(&r.values, &brute.values);
             assert!(
                 worst <= 1e-6,
                 "{}: culled vs brute force {worst}",

@@ -435,6 +435,13 @@ pub fn rel(a: f32, b: f32) -> f32 {
     }
 }
 
+/// The largest [`rel`] difference between two lightmaps' texel values, over every channel.
+pub fn worst_rel(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
+    (a.iter().zip(b))
+        .flat_map(|(a, b)| (0..3).map(move |c| rel(a[c], b[c])))
+        .fold(0.0, f32::max)
+}
+
 pub fn lumel_bin() -> &'static str {
     env!("CARGO_BIN_EXE_lumel")
 }
