@@ -44,6 +44,10 @@ pub struct Prepared {
     pub unwrap_key: String,
     /// The atlas came from `STEM.unwrap.bin` rather than xatlas.
     pub unwrap_cached: bool,
+    /// The bytes of `STEM.validity.bin`, where [`run`] found one: used if its key is the key
+    /// of this bake's samples ([`crate::validity::cache`]). Other callers (benchmarks, `lumel
+    /// accuracy`) leave it empty, so their times always include validity.
+    pub validity_cache: Option<Vec<u8>>,
 }
 
 /// Hash of everything a bake's outputs depend on: lumel's version, the level file and its
@@ -70,6 +74,11 @@ pub fn bake_key(job: &Job, scene: &Scene, settings: &Settings, input_sha: &str) 
 fn unwrap_cache_path(job: &Job) -> PathBuf {
     job.out_dir
         .join(format!("{}.unwrap.bin", stem_of(&job.input)))
+}
+
+fn validity_cache_path(job: &Job) -> PathBuf {
+    job.out_dir
+        .join(format!("{}.validity.bin", stem_of(&job.input)))
 }
 
 fn lap(t: &mut Instant) -> f64 {
@@ -219,6 +228,7 @@ pub fn prepare(job: &Job) -> Result<Prepared> {
         bake_key,
         unwrap_key,
         unwrap_cached,
+        validity_cache: None,
     })
 }
 
@@ -267,6 +277,10 @@ pub struct Baked {
     pub adapter: String,
     /// Samples and texels dropped as inside geometry (`validity`).
     pub dropped: crate::validity::Dropped,
+    /// The verdicts came from the validity cache ([`Prepared::validity_cache`]).
+    pub validity_cached: bool,
+    /// The validity cache to write for the next bake (`None` where it was taken as it was).
+    pub validity_cache: Option<Vec<u8>>,
 }
 
 /// Texel samples with those inside closed geometry dropped (raster, then validity) — what
@@ -274,7 +288,7 @@ pub struct Baked {
 /// runs, as in the bake.
 pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped) {
     let (mut probe, mut samples) = rayon::join(|| probe_bvh(p), || rasterize(p));
-    let dropped = drop_invalid(p, &mut samples, &mut probe);
+    let (dropped, _) = drop_invalid(p, &mut samples, &mut probe);
     (samples, dropped)
 }
 
@@ -340,20 +354,32 @@ fn rasterize(p: &Prepared) -> Samples {
     }
 }
 
-/// Validity on `samples` with the probe BVH, whose box queries are then dropped.
+/// Validity on `samples` with the probe BVH, whose box queries are then dropped: the verdicts
+/// from `p.validity_cache` where its key is these samples' (second: `None`), else computed
+/// (second: the cache file that holds them).
 fn drop_invalid(
     p: &Prepared,
     samples: &mut Samples,
     probe: &mut Occluders,
-) -> crate::validity::Dropped {
-    let dropped = crate::validity::drop_invalid(
-        samples,
-        probe,
-        1.0 / p.settings.texel_density,
-        p.scene.extent(),
-    );
+) -> (crate::validity::Dropped, Option<Vec<u8>>) {
+    use crate::validity::{cache, close_up, invalid};
+    let (texel_size, scale) = (1.0 / p.settings.texel_density, p.scene.extent());
+    let key = cache::key(samples, probe, texel_size, scale);
+    let cached =
+        (p.validity_cache.as_deref()).and_then(|b| cache::decode(b, key, samples.samples.len()));
+    let (bad, file) = match cached {
+        Some(bad) => {
+            samples.triangles = Vec::new(); // as `invalid` leaves them
+            (bad, None)
+        }
+        None => {
+            let bad = invalid(samples, probe, texel_size, scale);
+            let file = cache::encode(key, &bad);
+            (bad, Some(file))
+        }
+    };
     probe.drop_box_queries();
-    dropped
+    (close_up(samples, &bad), file)
 }
 
 /// bvh → raster → bake → post, on the backend `choice` names (`auto` re-bakes on the CPU when
@@ -389,7 +415,7 @@ pub fn bake_prepared_on(
     );
     p.timings.insert("bvh".into(), bvh_s);
     let mut t = Instant::now();
-    let dropped = drop_invalid(p, &mut samples, &mut probe);
+    let (dropped, validity_cache) = drop_invalid(p, &mut samples, &mut probe);
     let occluders = own.as_ref().unwrap_or(&probe);
     p.timings.insert("validity".into(), lap(&mut t));
     p.timings.insert("raster".into(), raster_s);
@@ -479,6 +505,8 @@ pub fn bake_prepared_on(
         backend_name: backend.name().to_string(),
         adapter: backend.adapter(),
         dropped,
+        validity_cached: validity_cache.is_none(),
+        validity_cache,
     })
 }
 
@@ -507,6 +535,7 @@ pub fn run(job: &Job) -> Result<Report> {
     let total = Instant::now();
     let _probe = (job.backend == BackendChoice::Auto).then(crate::bake::gpu::HardwareProbe::start);
     let mut p = prepare(job)?;
+    p.validity_cache = std::fs::read(validity_cache_path(job)).ok();
     let baked = bake_prepared(&mut p, job.backend, job.progress)?;
     let mut t = Instant::now();
     let (mut report, mut st) = write_outputs(job, &mut p, &baked)?;
@@ -524,6 +553,9 @@ pub fn run(job: &Job) -> Result<Report> {
             &unwrap_cache_path(job),
             &unwrap::cache::encode(&p.atlas, &p.unwrap_key),
         )?;
+    }
+    if let Some(bytes) = &baked.validity_cache {
+        st.write(&validity_cache_path(job), bytes)?;
     }
     st.write(
         &dir.join(format!("{stem}.bake.json")),
@@ -662,6 +694,7 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
         warnings: p.scene.warnings.clone(),
         bake_key: p.bake_key.clone(),
         unwrap_cached: p.unwrap_cached,
+        validity_cached: baked.validity_cached,
         output_sha256: BTreeMap::new(),
         outputs: {
             let mut o = outputs.clone();

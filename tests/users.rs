@@ -141,6 +141,9 @@ fn incremental_bakes_and_the_check_gate() {
     assert_eq!(run(&["--check"]).status.code(), Some(1));
     let first = ok(&run(&[]));
     assert_eq!(first["unwrap_cached"], false);
+    assert_eq!(first["validity_cached"], false);
+    // The floor under the box: samples inside it, so validity's verdicts matter.
+    assert!(first["stats"]["invalid_samples"].as_u64().unwrap() > 0);
     let page = out.join("level_lm0.exr");
     let (bytes, t0) = (std::fs::read(&page).unwrap(), mtime(&page));
     ok(&run(&["--check"]));
@@ -153,6 +156,7 @@ fn incremental_bakes_and_the_check_gate() {
     // --force re-bakes the same bytes.
     let forced = ok(&run(&["--force"]));
     assert!(forced.get("skipped").is_none());
+    assert_eq!(forced["validity_cached"], true);
     assert_eq!(std::fs::read(&page).unwrap(), bytes);
     // The lights move: stale, then re-baked — without xatlas (same geometry).
     write_rig(1.5);
@@ -162,6 +166,14 @@ fn incremental_bakes_and_the_check_gate() {
     let moved = ok(&run(&[]));
     assert!(moved.get("skipped").is_none());
     assert_eq!(moved["unwrap_cached"], true);
+    assert_eq!(
+        moved["validity_cached"], true,
+        "validity never reads the lights"
+    );
+    assert_eq!(
+        moved["stats"]["invalid_samples"],
+        first["stats"]["invalid_samples"]
+    );
     assert_ne!(std::fs::read(&page).unwrap(), bytes);
     ok(&run(&["--check"]));
     // A fresh bake in an empty folder gives the same bytes as the cached-unwrap bake.
@@ -179,6 +191,61 @@ fn incremental_bakes_and_the_check_gate() {
     // An output modified by hand is stale too.
     std::fs::write(&page, b"not an exr").unwrap();
     assert_eq!(run(&["--check"]).status.code(), Some(1));
+}
+
+/// The validity cache: taken only for the very samples and triangles it was made for, read
+/// (its verdicts are the ones the bake uses), and a cached bake is byte for byte a fresh one.
+#[test]
+fn the_validity_cache_serves_only_its_own_samples() {
+    let d = tmpdir("users-validity");
+    let level = d.join("level.glb");
+    scene(2.0).write_glb(&level);
+    let out = d.join("out");
+    let cache = out.join("level.validity.bin");
+    let mut j = job(&level, &out);
+    let first = lumel::pipeline::run(&j).unwrap();
+    assert!(!first.validity_cached);
+    assert!(first.stats.invalid_samples > 0, "the floor under the box");
+    assert!(cache.exists());
+    // Other samples per texel: other samples, recomputed (and the cache rewritten for them).
+    j.overrides.samples = Some(2);
+    let two = lumel::pipeline::run(&j).unwrap();
+    assert!(!two.validity_cached);
+    assert!(two.stats.invalid_samples > first.stats.invalid_samples);
+    // Again, with another ambient and shadow setting: taken, and the outputs are a fresh bake's.
+    j.overrides.shadow_samples = Some(3);
+    let again = lumel::pipeline::run(&j).unwrap();
+    assert!(again.validity_cached);
+    assert_eq!(again.stats.invalid_samples, two.stats.invalid_samples);
+    let mut fresh = j.clone();
+    fresh.out_dir = d.join("fresh");
+    let f = lumel::pipeline::run(&fresh).unwrap();
+    assert!(!f.validity_cached);
+    assert_eq!(f.output_sha256, again.output_sha256);
+    // The bake uses the file's verdicts: with every flag cleared (the key kept), nothing is
+    // dropped.
+    let mut bytes = std::fs::read(&cache).unwrap();
+    bytes[32..].fill(0);
+    std::fs::write(&cache, &bytes).unwrap();
+    let cleared = lumel::pipeline::run(&j).unwrap();
+    assert!(cleared.validity_cached);
+    assert_eq!(cleared.stats.invalid_samples, 0);
+    // A damaged file is not taken: recomputed, the fresh bake's outputs.
+    std::fs::write(&cache, &bytes[..bytes.len() - 1]).unwrap();
+    let damaged = lumel::pipeline::run(&j).unwrap();
+    assert!(!damaged.validity_cached);
+    assert_eq!(damaged.output_sha256, f.output_sha256);
+    // The box moves by a millimetre: other triangles, recomputed.
+    let mut moved = SceneBuilder::default();
+    moved.add(floor(2.0, 0.0));
+    moved.add(boxm(
+        Vec3::new(-0.4, 0.0, -0.399),
+        Vec3::new(0.4, 0.8, 0.401),
+    ));
+    moved.write_glb(&level);
+    let m = lumel::pipeline::run(&j).unwrap();
+    assert!(!m.validity_cached);
+    assert!(m.stats.invalid_samples > 0);
 }
 
 /// Three levels, one broken, two at a time: the good two bake, exit 1, the broken one named.

@@ -4,8 +4,9 @@
 For each level (scenes/room.gltf; zdm2 with its light rig, ambient left out since Cycles'
 DIRECT pass has none): picks the texel density that gives about 0.6·SIZE² texels, bakes a reference
 with lumel (`--quality reference`: 64 samples per texel, exact point lights), bakes with lumel at
-1, 4 and 16 samples per texel (cold: unwrap computed; warm: unwrap from its cache, the layout
-given as it is to Blender), and bakes with Blender 3.4 Cycles into the same TEXCOORD_1 layout
+1, 4 and 16 samples per texel (cold: a fresh output folder, everything computed; warm: a re-bake
+of the unchanged level into the same folder, as after a lights edit — the unwrap from its cache,
+the layout given as it is to Blender, and texel validity from its cache), and bakes with Blender 3.4 Cycles into the same TEXCOORD_1 layout
 (tools/blender_bake.py) at SAMPLES samples (rounded up to a multiple of the light count: Cycles
 samples one light per sample). Error is the RMSE against the reference over the texels both
 cover, relative to the reference's mean. Times are whole processes (wall clock), measured in
@@ -216,6 +217,8 @@ def bench_scene(name, scene, lights_file, size, samples, work, repeat):
             rep_warm, warm = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], False)
             if not rep_warm.get("unwrap_cached"):
                 sys.exit(f"{name}: the second bake did not reuse the unwrap cache")
+            if not rep_warm.get("validity_cached"):
+                sys.exit(f"{name}: the second bake did not reuse the validity cache")
             walls[(s, "cold")].append(cold)
             walls[(s, "warm")].append((warm, rep_warm))
         info, bwall = blender_run()

@@ -2,7 +2,8 @@
 # Benchmark: peak resident memory of a bake, measured by /usr/bin/time -v (GNU time; Debian's
 # `time` package). Default: metal_rough_spheres_notex (1.04 M triangles) at 2048² pages on the
 # CPU backend, with a sun and ambient; goal < 4 GB. The first run includes xatlas (minutes on a
-# 1M-triangle level); later runs take the unwrap from its cache (STEM.unwrap.bin in OUT).
+# 1M-triangle level); later runs take the unwrap from its cache (STEM.unwrap.bin in OUT), and
+# validity from its own (STEM.validity.bin) unless the samples changed.
 #
 #     tools/bench_memory.sh [SCENE] [OUT] [extra lumel bake flags...]
 set -euo pipefail
@@ -34,6 +35,7 @@ t = r["timings_s"]
 print(f"{r['input']['path']}: {r['stats']['triangles']} triangles, {len(r['pages'])} pages of "
       f"{r['settings']['page_size']}², {r['stats']['texels']} texels, {r['stats']['shadow_rays']} shadow rays")
 print("stages (s): " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
-print(f"unwrap from cache: {r['unwrap_cached']}; wall {sys.argv[3]}")
+print(f"unwrap from cache: {r['unwrap_cached']}; validity from cache: {r.get('validity_cached')}; "
+      f"wall {sys.argv[3]}")
 print(f"peak RSS: {rss:.2f} GB (goal < 4 GB: {'met' if rss < 4 else 'NOT met'})")
 PY

@@ -342,6 +342,17 @@ impl Occluders {
         self.layout
     }
 
+    /// Nodes in the tree as built (leaves included where the layout stores them apart): a
+    /// summary of its shape for cache keys.
+    pub fn node_count(&self) -> usize {
+        match &self.tree {
+            Tree::Empty => 0,
+            Tree::Cw(b) => b.nodes.len(),
+            Tree::Binary(b) => b.nodes.len(),
+            Tree::Wide(w) => w.node_count(),
+        }
+    }
+
     /// Is anything in the open segment (0, tmax) along `dir` from `origin`? World units; the
     /// query runs in occlusion space (exact scaling).
     #[inline]

@@ -193,6 +193,11 @@ impl<T: Copy> Stack<T> {
 }
 
 impl Wide {
+    /// Inner nodes plus leaves.
+    pub fn node_count(&self) -> usize {
+        self.nodes.len() + self.leaves.len()
+    }
+
     /// Collapse `bvh`, built over `tris`; also returns the new triangle order: entry k is the
     /// binary tree's primitive slot that becomes triangle k (the leaves hold their copies).
     pub fn collapse(bvh: &Bvh2, tris: &[Triangle]) -> (Self, Vec<u32>) {

@@ -63,6 +63,9 @@ pub struct Report {
     pub bake_key: String,
     /// The atlas was read from `STEM.unwrap.bin` (geometry and unwrap settings unchanged).
     pub unwrap_cached: bool,
+    /// The samples' validity was read from `STEM.validity.bin` (the same samples and triangles
+    /// as the bake that wrote it).
+    pub validity_cached: bool,
     /// sha256 of every output but this report.
     pub output_sha256: BTreeMap<String, String>,
 }

@@ -10,6 +10,8 @@
 //! reach two texels, so only geometry that matters at the lightmap's resolution counts.
 //! Cost on zdm2 (28.5 M samples): see README, "Performance".
 
+pub mod cache;
+
 use crate::bvh::{NO_OCCLUDER, Occluders, Reach, offset_ray_origin, wide::Entry};
 use crate::lights::{hash_to_unit, orthonormal_basis, sin_cos_turns};
 use crate::raster::{Sample, Samples, Texel};
@@ -583,9 +585,21 @@ pub fn drop_invalid(
     texel_size: f32,
     scene_scale: f32,
 ) -> Dropped {
+    let bad = invalid(samples, all, texel_size, scene_scale);
+    close_up(samples, &bad)
+}
+
+/// Which samples are invalid (inside closed geometry), one flag per sample; takes (and drops)
+/// `samples.triangles`, which only validity reads. Arguments as for [`drop_invalid`].
+pub fn invalid(
+    samples: &mut Samples,
+    all: &Occluders,
+    texel_size: f32,
+    scene_scale: f32,
+) -> Vec<bool> {
     let triangles = std::mem::take(&mut samples.triangles);
     if all.is_empty() || samples.samples.is_empty() {
-        return Dropped::default();
+        return vec![false; samples.samples.len()];
     }
     debug_assert!(
         samples
@@ -635,7 +649,13 @@ pub fn drop_invalid(
             out
         })
         .collect();
-    drop(groups);
+    bad
+}
+
+/// Drop the samples `bad` flags and the texels left without one, closing up in order (each
+/// texel's `first` and each sample's `texel` renumbered).
+pub fn close_up(samples: &mut Samples, bad: &[bool]) -> Dropped {
+    debug_assert_eq!(bad.len(), samples.samples.len());
     let n_bad = bad.iter().filter(|b| **b).count();
     if n_bad == 0 {
         return Dropped::default();
