@@ -142,6 +142,11 @@ fn light_vector(light: LightData, p: vec3f) -> LightVector {
 fn unshadowed(light: LightData, n: vec3f, to_light: vec3f, d: f32) -> vec3f {
     let radiant = light.radiant;
     let ndotl = dot(n, to_light);
+    // A point-like light behind the surface: every term below is a finite factor times
+    // max(N·L, 0) = 0, so skip computing them.
+    if ndotl <= 0.0 && (!HAS_SPHERE || light.radius <= 0.0) {
+        return vec3f(0.0);
+    }
     if HAS_DIRECTIONAL && light.kind == KIND_DIRECTIONAL {
         return radiant * max(ndotl, 0.0);
     }

@@ -297,6 +297,12 @@ pub fn light_vector(light: &LightData, p: Vec3) -> (Vec3, f32) {
 pub fn unshadowed(light: &LightData, n: Vec3, to_light: Vec3, d: f32) -> Vec3 {
     let radiant = Vec3::from(light.radiant);
     let ndotl = n.dot(to_light);
+    // A point-like light behind the surface: every term below is a finite factor times
+    // max(N·L, 0) = 0, so skip computing them (most of a level's pairs that survive horizon
+    // culling are these).
+    if ndotl <= 0.0 && light.radius <= 0.0 {
+        return Vec3::ZERO;
+    }
     if light.kind == KIND_DIRECTIONAL {
         return radiant * ndotl.max(0.0);
     }

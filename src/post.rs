@@ -6,103 +6,148 @@ use crate::output::exr::Page;
 use crate::raster::Texel;
 use rayon::prelude::*;
 
-/// Pages with every covered texel set, one page per thread. Texels come in page order (raster
-/// emits them by page, row and column), so each page's are one run.
+/// Page rows a thread fills or scans as one piece of work.
+const BAND_ROWS: usize = 32;
+
+/// Pages with every covered texel set. Texels come in page and row order (raster emits them by
+/// page, row and column), so each band of a page's rows takes one run of them, and the bands are
+/// filled in parallel — a level's first page holds most of its texels. Out of that order (never
+/// from raster), each page takes its texels from the whole list, the last one at a texel winning.
 pub fn build_pages(pages: u32, size: u32, texels: &[Texel], values: &[[f32; 3]]) -> Vec<Page> {
     let n = size as usize;
-    let in_order = texels.is_sorted_by_key(|t| t.page);
+    let in_order = texels.is_sorted_by_key(|t| (t.page, t.y));
+    let put = |rgba: &mut [[f32; 4]], row0: usize, t: &Texel, v: &[f32; 3]| {
+        let clean = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
+        rgba[(t.y as usize - row0) * n + t.x as usize] = [clean[0], clean[1], clean[2], 1.0];
+    };
     (0..pages)
         .into_par_iter()
         .map(|p| {
-            let mut page = Page {
-                width: n,
-                height: n,
-                rgba: vec![[0.0; 4]; n * n],
-            };
-            let run = if in_order {
-                texels.partition_point(|t| t.page < p)..texels.partition_point(|t| t.page <= p)
+            let mut rgba = vec![[0.0f32; 4]; n * n];
+            if in_order {
+                let at = |page: u32, y: usize| {
+                    texels.partition_point(|t| (t.page, t.y as usize) < (page, y))
+                };
+                (rgba.par_chunks_mut(n * BAND_ROWS).enumerate()).for_each(|(b, band)| {
+                    let row0 = b * BAND_ROWS;
+                    let run = at(p, row0)..at(p, row0 + BAND_ROWS);
+                    for (t, v) in texels[run.clone()].iter().zip(&values[run]) {
+                        put(band, row0, t, v);
+                    }
+                });
             } else {
-                0..texels.len()
-            };
-            for (t, v) in texels[run.clone()].iter().zip(&values[run]) {
-                if t.page == p {
-                    let clean = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
-                    page.rgba[t.y as usize * n + t.x as usize] =
-                        [clean[0], clean[1], clean[2], 1.0];
+                for (t, v) in texels.iter().zip(values) {
+                    if t.page == p {
+                        put(&mut rgba, 0, t, v);
+                    }
                 }
             }
-            page
+            Page {
+                width: n,
+                height: n,
+                rgba,
+            }
         })
         .collect()
 }
 
 /// Grow covered texels outwards by `passes` rings: each empty texel next to filled ones takes
-/// their average (8-neighbourhood). Deterministic: each pass reads only the previous one.
+/// their average (8-neighbourhood, summed row by row from the one above). Deterministic: each
+/// pass reads only the previous one.
 ///
-/// Each pass visits only the empty neighbours of the texels the previous pass filled (the
-/// frontier), not the whole page: a sparse 2048² page dilates in milliseconds, not a third of a
-/// second. Neighbours are summed in the same fixed order whatever the frontier's order, so the
-/// result is the same as a full scan's, bit for bit.
+/// A pass scans rows in parallel, each against the rows above and below it as the last pass
+/// left them, and only rows next to one that changed in the last pass (at first, next to one
+/// with a covered texel): a sparse 2048² page dilates in milliseconds. Per row, which texels
+/// have a filled neighbour is one vectorisable OR of the three rows shifted, so only those are
+/// averaged.
 pub fn dilate(page: &mut Page, passes: u32) {
     let (w, h) = (page.width, page.height);
-    let mut filled: Vec<bool> = page.rgba.iter().map(|p| p[3] > 0.0).collect();
-    let mut frontier: Vec<usize> = (0..filled.len()).filter(|&i| filled[i]).collect();
-    let mut queued = vec![false; filled.len()];
-    let mut candidates = Vec::new();
-    let mut updates: Vec<(usize, [f32; 3])> = Vec::new();
-    for _ in 0..passes {
-        candidates.clear();
-        for &f in &frontier {
-            each_neighbour(f, w, h, |j| {
-                if !filled[j] && !queued[j] {
-                    queued[j] = true;
-                    candidates.push(j);
-                }
-            });
-        }
-        if candidates.is_empty() {
-            break;
-        }
-        updates.clear();
-        updates.extend(candidates.iter().map(|&i| {
-            let (mut acc, mut k) = ([0.0f32; 3], 0);
-            each_neighbour(i, w, h, |j| {
-                if filled[j] {
-                    let v = page.rgba[j];
-                    acc = [acc[0] + v[0], acc[1] + v[1], acc[2] + v[2]];
-                    k += 1;
-                }
-            });
-            (i, acc.map(|a| a / k as f32))
-        }));
-        for &(i, c) in &updates {
-            page.rgba[i] = [c[0], c[1], c[2], 0.0];
-            filled[i] = true;
-            queued[i] = false;
-        }
-        std::mem::swap(&mut frontier, &mut candidates);
-    }
-}
-
-/// Calls `f` with each of texel `i`'s 8 neighbours on a `w`×`h` page, row by row from the one
-/// above (the order the sums are taken in, so the result never depends on the frontier's).
-/// Interior texels — nearly all — skip the bounds checks.
-#[inline(always)]
-fn each_neighbour(i: usize, w: usize, h: usize, mut f: impl FnMut(usize)) {
-    let (x, y) = (i % w, i / w);
-    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
-        let (up, down) = (i - w, i + w);
-        for j in [up - 1, up, up + 1, i - 1, i + 1, down - 1, down, down + 1] {
-            f(j);
-        }
+    if w == 0 || h == 0 {
         return;
     }
-    for ny in y.saturating_sub(1)..(y + 2).min(h) {
-        for nx in x.saturating_sub(1)..(x + 2).min(w) {
-            if (nx, ny) != (x, y) {
-                f(ny * w + nx);
-            }
+    let mut filled: Vec<u8> = page.rgba.par_iter().map(|p| (p[3] > 0.0) as u8).collect();
+    let mut changed: Vec<bool> = filled.par_chunks(w).map(|r| r.contains(&1)).collect();
+    for _ in 0..passes {
+        let (rgba, known, last) = (&page.rgba, &filled, &changed);
+        let updates: Vec<Vec<(u32, [f32; 3])>> = (0..h)
+            .into_par_iter()
+            .map_init(
+                || vec![0u8; w],
+                |near, y| {
+                    let lo = y.saturating_sub(1);
+                    let hi = (y + 1).min(h - 1);
+                    if !last[lo..=hi].contains(&true) {
+                        return Vec::new();
+                    }
+                    let row = |r: usize| &known[r * w..(r + 1) * w];
+                    // near[x]: does texel x of row y have a filled neighbour?
+                    near.fill(0);
+                    for r in lo..=hi {
+                        let f = row(r);
+                        // Left, right, and (other rows) straight above or below: three
+                        // separate passes, each a plain OR of two slices.
+                        for (n, &v) in near[..w - 1].iter_mut().zip(&f[1..]) {
+                            *n |= v;
+                        }
+                        for (n, &v) in near[1..].iter_mut().zip(&f[..w - 1]) {
+                            *n |= v;
+                        }
+                        if r != y {
+                            for (n, &v) in near.iter_mut().zip(f) {
+                                *n |= v;
+                            }
+                        }
+                    }
+                    let here = row(y);
+                    let mut out = Vec::new();
+                    for x in 0..w {
+                        if near[x] == 0 || here[x] != 0 {
+                            continue;
+                        }
+                        let (mut acc, mut k) = ([0.0f32; 3], 0);
+                        let mut add = |j: usize| {
+                            if known[j] != 0 {
+                                let v = rgba[j];
+                                acc = [acc[0] + v[0], acc[1] + v[1], acc[2] + v[2]];
+                                k += 1;
+                            }
+                        };
+                        let i = y * w + x;
+                        if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                            // Interior (nearly all): the same order, unrolled.
+                            let (up, down) = (i - w, i + w);
+                            for j in [up - 1, up, up + 1, i - 1, i + 1, down - 1, down, down + 1] {
+                                add(j);
+                            }
+                        } else {
+                            for r in lo..=hi {
+                                for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                                    if (r, nx) != (y, x) {
+                                        add(r * w + nx);
+                                    }
+                                }
+                            }
+                        }
+                        out.push((x as u32, acc.map(|a| a / k as f32)));
+                    }
+                    out
+                },
+            )
+            .collect();
+        if updates.iter().all(Vec::is_empty) {
+            break;
         }
+        (page.rgba.par_chunks_mut(w))
+            .zip(filled.par_chunks_mut(w))
+            .zip(changed.par_iter_mut())
+            .zip(&updates)
+            .for_each(|(((px, f), c), u)| {
+                *c = !u.is_empty();
+                for &(x, v) in u {
+                    px[x as usize] = [v[0], v[1], v[2], 0.0];
+                    f[x as usize] = 1;
+                }
+            });
     }
 }
 
@@ -168,10 +213,8 @@ mod post_test {
         }
     }
 
-    #[test]
-    fn frontier_dilation_equals_a_full_scan() {
-        // A sparse page of scattered texels and a few blocks, with irregular values.
-        let n = 97u32;
+    /// Scattered texels (one in `every`) and a block, with irregular values, on an n² page.
+    fn scattered(n: u32, every: u32) -> (Vec<Texel>, Vec<[f32; 3]>) {
         let mut texels = Vec::new();
         let mut values = Vec::new();
         let mut h = 12345u32;
@@ -179,7 +222,7 @@ mod post_test {
             for x in 0..n {
                 h = crate::lights::pcg_hash(h);
                 let block = (10..30).contains(&x) && (40..47).contains(&y);
-                if block || h.is_multiple_of(53) {
+                if block || h.is_multiple_of(every) {
                     texels.push(Texel {
                         page: 0,
                         x,
@@ -195,14 +238,48 @@ mod post_test {
                 }
             }
         }
-        for passes in [1, 3, 6, 200] {
-            let mut a = build_pages(1, n, &texels, &values);
-            let mut b = build_pages(1, n, &texels, &values);
-            dilate(&mut a[0], passes);
-            dilate_full_scan(&mut b[0], passes);
-            let bits =
-                |p: &Page| -> Vec<u32> { p.rgba.iter().flatten().map(|v| v.to_bits()).collect() };
-            assert_eq!(bits(&a[0]), bits(&b[0]), "{passes} passes");
+        (texels, values)
+    }
+
+    fn bits(p: &Page) -> Vec<u32> {
+        p.rgba.iter().flatten().map(|v| v.to_bits()).collect()
+    }
+
+    /// The row-parallel dilation, which skips rows nothing changed next to, against the
+    /// definition, on sparse and dense pages, to a few rings and until the page is full.
+    #[test]
+    fn row_dilation_equals_a_full_scan() {
+        for (n, every) in [(97, 53), (300, 5), (300, 997)] {
+            let (texels, values) = scattered(n, every);
+            let first = texels.len();
+            for passes in [1, 3, 6, 200] {
+                let mut a = build_pages(1, n, &texels, &values);
+                let mut b = build_pages(1, n, &texels, &values);
+                dilate(&mut a[0], passes);
+                dilate_full_scan(&mut b[0], passes);
+                assert_eq!(
+                    bits(&a[0]),
+                    bits(&b[0]),
+                    "{n}² page, {first} texels, {passes} passes"
+                );
+            }
+        }
+    }
+
+    /// Banded page building (texels in row order) puts every texel where the whole-list path
+    /// (any order) does.
+    #[test]
+    fn banded_pages_are_the_whole_list_pages() {
+        for (n, every) in [(97, 53), (300, 5)] {
+            let (texels, values) = scattered(n, every);
+            let banded = build_pages(1, n, &texels, &values);
+            let (mut t2, mut v2) = (texels.clone(), values.clone());
+            t2.reverse();
+            v2.reverse();
+            let whole = build_pages(1, n, &t2, &v2);
+            assert_eq!(bits(&banded[0]), bits(&whole[0]));
+            let covered = banded[0].rgba.iter().filter(|p| p[3] == 1.0).count();
+            assert_eq!(covered, texels.len());
         }
     }
 

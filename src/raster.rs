@@ -83,6 +83,8 @@ struct Surface {
     /// Index into `Scene::instances`, and into that instance's `triangles`.
     instance: u32,
     face: u32,
+    /// The least barycentric a sample may take per vertex ([`inset_floors`] of its UV triangle).
+    floors: [f32; 3],
 }
 
 impl Surface {
@@ -98,6 +100,7 @@ impl Surface {
             material: inst.material,
             instance: iu.instance as u32,
             face: iu.faces[t.tri as usize],
+            floors: inset_floors(&t.uv),
         }
     }
 }
@@ -312,7 +315,7 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                         Some((at, s)) if *at == ti => s,
                         _ => &last.insert((ti, Surface::of(scene, atlas, t))).1,
                     };
-                    let (sm, b) = make_sample(&t.uv, surface, b, seed);
+                    let (sm, b) = make_sample(surface, b, seed);
                     out_s[n] = Sample { texel, ..sm };
                     out_f[n] = ti;
                     n += 1;
@@ -422,36 +425,49 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         }
     }
     let band_texels = (BAND_ROWS * size) as usize;
-    (0..bands)
+    let band_of = |b: usize| ((b / per_page) as u32, (b % per_page) as u32 * BAND_ROWS);
+    // Each band's pairs as its triangles cover it (texel within the band, triangle)...
+    let local: Vec<Vec<(u32, u32)>> = (0..bands)
         .into_par_iter()
-        .map_init(
-            || (Vec::new(), vec![0u32; band_texels + 1]),
-            |(local, count), b| {
-                let (page, y0) = ((b / per_page) as u32, (b % per_page) as u32 * BAND_ROWS);
-                local.clear();
-                for &ti in &members[start[b] as usize..start[b + 1] as usize] {
-                    covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
-                        local.push(((y - y0) * size + x, ti))
-                    });
-                }
-                count.fill(0);
-                for &(k, _) in local.iter() {
-                    count[k as usize + 1] += 1;
-                }
-                for k in 0..band_texels {
-                    count[k + 1] += count[k];
-                }
-                let mut out = vec![(0u64, 0u32); local.len()];
-                for &(k, ti) in local.iter() {
-                    let slot = &mut count[k as usize];
-                    out[*slot as usize] = (key(page, k % size, y0 + k / size), ti);
-                    *slot += 1;
-                }
-                out
-            },
-        )
-        .collect::<Vec<_>>()
-        .concat()
+        .map(|b| {
+            let (_, y0) = band_of(b);
+            let mut local = Vec::new();
+            for &ti in &members[start[b] as usize..start[b + 1] as usize] {
+                covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
+                    local.push(((y - y0) * size + x, ti))
+                });
+            }
+            local
+        })
+        .collect();
+    // ...then counting-sorted straight into its place in the whole list (sizes now known).
+    let mut out = vec![(0u64, 0u32); local.iter().map(Vec::len).sum()];
+    let mut parts = Vec::with_capacity(bands);
+    let mut rest = &mut out[..];
+    for l in &local {
+        let (part, tail) = rest.split_at_mut(l.len());
+        parts.push(part);
+        rest = tail;
+    }
+    (parts.into_par_iter().zip(&local).enumerate()).for_each_init(
+        || vec![0u32; band_texels + 1],
+        |count, (b, (part, local))| {
+            let (page, y0) = band_of(b);
+            count.fill(0);
+            for &(k, _) in local {
+                count[k as usize + 1] += 1;
+            }
+            for k in 0..band_texels {
+                count[k + 1] += count[k];
+            }
+            for &(k, ti) in local {
+                let slot = &mut count[k as usize];
+                part[*slot as usize] = (key(page, k % size, y0 + k / size), ti);
+                *slot += 1;
+            }
+        },
+    );
+    out
 }
 
 fn key(page: u32, x: u32, y: u32) -> u64 {
@@ -475,21 +491,27 @@ fn unkey(k: u64) -> (u32, u32, u32) {
 /// 1/128 texel inside, the same in world units at every scene scale, the answer is geometric.
 pub const EDGE_INSET_TEXELS: f32 = 1.0 / 128.0;
 
-/// Barycentrics moved at least [`EDGE_INSET_TEXELS`] inside every edge of the UV triangle.
-fn inset(t: &[Vec2; 3], b: [f32; 3]) -> [f32; 3] {
+/// Per vertex of the UV triangle, the barycentric at which a point lies [`EDGE_INSET_TEXELS`]
+/// inside the opposite edge (at most ¼; ⅓ where the triangle has no height over it): a
+/// triangle's own, so found once per triangle, not per sample.
+fn inset_floors(t: &[Vec2; 3]) -> [f32; 3] {
     let area2 = cross2(t[1] - t[0], t[2] - t[0]).abs();
-    let mut out = [0.0; 3];
-    for i in 0..3 {
+    std::array::from_fn(|i| {
         // Height over the edge opposite vertex i, in texels.
         let edge = (t[(i + 2) % 3] - t[(i + 1) % 3]).length();
         let h = if edge > 0.0 { area2 / edge } else { 0.0 };
-        let floor = if h > 0.0 {
+        if h > 0.0 {
             (EDGE_INSET_TEXELS / h).min(0.25)
         } else {
             1.0 / 3.0
-        };
-        out[i] = b[i].max(floor);
-    }
+        }
+    })
+}
+
+/// Barycentrics moved at least [`EDGE_INSET_TEXELS`] inside every edge of the UV triangle
+/// whose [`inset_floors`] are `floors`.
+fn inset(floors: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    let out: [f32; 3] = std::array::from_fn(|i| b[i].max(floors[i]));
     let s = out[0] + out[1] + out[2];
     out.map(|x| x / s)
 }
@@ -513,8 +535,8 @@ fn shading_point(t: &Surface, b: [f32; 3]) -> Vec3 {
 }
 
 /// The sample at barycentrics `b` (moved inside the edges), and the barycentrics used.
-fn make_sample(uv: &[Vec2; 3], t: &Surface, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
-    let b = inset(uv, b);
+fn make_sample(t: &Surface, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
+    let b = inset(t.floors, b);
     let p = shading_point(t, b);
     let n = (t.n[0] * b[0] + t.n[1] * b[1] + t.n[2] * b[2]).normalize_or(t.ng);
     let ng = if t.ng.dot(n) < 0.0 { -t.ng } else { t.ng };

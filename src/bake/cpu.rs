@@ -38,34 +38,29 @@ impl Backend for CpuBackend {
     ) -> Result<BakeOutput> {
         let n = input.samples.len();
         let done = AtomicU64::new(0);
-        // Chunks of whole tiles; results land in sample order whatever the scheduling.
+        // Chunks of whole tiles, each written into its place: results land in sample order
+        // whatever the scheduling.
         let chunk = TILE * 16;
-        let parts: Vec<(Vec<[f32; 3]>, Counters)> = input
-            .samples
-            .par_chunks(chunk)
+        let mut irradiance = vec![[0.0f32; 3]; n];
+        let counters = (input.samples.par_chunks(chunk))
+            .zip(irradiance.par_chunks_mut(chunk))
             .enumerate()
-            .map(|(c, samples)| {
+            .map(|(c, (samples, out))| {
                 let mut counters = Counters::default();
                 // One shadow cache slot per light, for this run of neighbouring samples.
                 let mut cache = vec![NO_OCCLUDER; input.lights.len()];
-                let out = samples
-                    .iter()
-                    .enumerate()
-                    .map(|(k, s)| shade_sample(input, c * chunk + k, s, &mut cache, &mut counters))
-                    .collect();
+                for (k, (s, e)) in samples.iter().zip(out).enumerate() {
+                    *e = shade_sample(input, c * chunk + k, s, &mut cache, &mut counters);
+                }
                 let d =
                     done.fetch_add(samples.len() as u64, Ordering::Relaxed) + samples.len() as u64;
                 progress(d, n as u64);
-                (out, counters)
+                counters
             })
-            .collect();
-        let mut irradiance = Vec::with_capacity(n);
-        let mut counters = Counters::default();
-        for (v, c) in parts {
-            irradiance.extend(v);
-            counters.light_evaluations += c.light_evaluations;
-            counters.shadow_rays += c.shadow_rays;
-        }
+            .reduce(Counters::default, |a, b| Counters {
+                light_evaluations: a.light_evaluations + b.light_evaluations,
+                shadow_rays: a.shadow_rays + b.shadow_rays,
+            });
         Ok(BakeOutput {
             irradiance,
             counters,

@@ -74,8 +74,9 @@ pub trait Backend {
 
 /// Average each texel's samples, in sample order.
 pub fn reduce_to_texels(texels: &[Texel], irradiance: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    use rayon::prelude::*;
     texels
-        .iter()
+        .par_iter()
         .map(|t| {
             let s = &irradiance[t.first as usize..(t.first + t.count) as usize];
             let mut acc = [0.0f32; 3];

@@ -87,40 +87,59 @@ fn encode_page_at(page: &Page, half: bool, level: u8) -> Result<(Vec<u8>, usize)
 
 /// One block's chunk data: lines `y0..y0 + lines`, every channel's samples of a line in turn
 /// (little-endian), in ZIP's byte-split, differenced layout, deflated — or raw if that is no
-/// smaller.
+/// smaller. The split is made straight from the samples: a sample's little-endian bytes sit at
+/// even then odd offsets (every sample is 2 or 4 bytes, so it starts at an even one), so bytes
+/// 0 and 2 of each go to the first half and 1 and 3 to the second, in order.
 fn block(page: &Page, y0: usize, lines: usize, half: bool, level: u8) -> Vec<u8> {
     let w = page.width;
     let bytes = if half { 2 } else { 4 };
     let n = lines * CHANNELS.len() * w * bytes;
-    let mut raw = Vec::with_capacity(n);
+    let (mut evens, mut odds) = (Vec::with_capacity(n / 2), Vec::with_capacity(n / 2));
     for y in y0..y0 + lines {
         let row = &page.rgba[y * w..(y + 1) * w];
         for (_, k) in CHANNELS {
             if half {
-                raw.extend(row.iter().flat_map(|p| half_sample(p[k]).to_le_bytes()));
+                for p in row {
+                    let [a, b] = half_sample(p[k]).to_le_bytes();
+                    evens.push(a);
+                    odds.push(b);
+                }
             } else {
-                raw.extend(row.iter().flat_map(|p| p[k].to_le_bytes()));
+                for p in row {
+                    let [a, b, c, d] = p[k].to_le_bytes();
+                    evens.extend_from_slice(&[a, c]);
+                    odds.extend_from_slice(&[b, d]);
+                }
             }
         }
     }
-    // Even-indexed bytes to the first half, odd to the second, then each byte minus its
-    // predecessor, plus 128 (the first byte as it is).
-    let mut split = vec![0u8; n];
-    let (evens, odds) = split.split_at_mut(n.div_ceil(2));
-    for (i, pair) in raw.chunks(2).enumerate() {
-        evens[i] = pair[0];
-        if let Some(&b) = pair.get(1) {
-            odds[i] = b;
+    let split = [evens, odds].concat();
+    // Each byte minus its predecessor, plus 128 (the first byte as it is).
+    let mut diff = Vec::with_capacity(n);
+    diff.push(split[0]);
+    diff.extend(
+        split
+            .windows(2)
+            .map(|p| p[1].wrapping_sub(p[0]).wrapping_add(128)),
+    );
+    let packed = miniz_oxide::deflate::compress_to_vec_zlib(&diff, level);
+    if packed.len() < n {
+        packed
+    } else {
+        // Raw: the samples as they are, line by line and channel by channel.
+        let mut raw = Vec::with_capacity(n);
+        for y in y0..y0 + lines {
+            let row = &page.rgba[y * w..(y + 1) * w];
+            for (_, k) in CHANNELS {
+                if half {
+                    raw.extend(row.iter().flat_map(|p| half_sample(p[k]).to_le_bytes()));
+                } else {
+                    raw.extend(row.iter().flat_map(|p| p[k].to_le_bytes()));
+                }
+            }
         }
+        raw
     }
-    let mut prev = split[0];
-    for v in split.iter_mut().skip(1) {
-        let here = *v;
-        *v = here.wrapping_sub(prev).wrapping_add(128);
-        prev = here;
-    }
-    let packed = miniz_oxide::deflate::compress_to_vec_zlib(&split, level);
-    if packed.len() < n { packed } else { raw }
 }
 
 fn half_sample(v: f32) -> f16 {
