@@ -266,6 +266,35 @@ mod post_test {
         }
     }
 
+    /// Pages one texel wide or tall: the shifted-row OR and the bounds of the unrolled
+    /// neighbourhood at their edges.
+    #[test]
+    fn thin_pages_dilate_as_a_full_scan_does() {
+        for (w, h) in [(1, 1), (1, 7), (7, 1), (2, 2), (3, 40)] {
+            let mut rgba = vec![[0.0f32; 4]; w * h];
+            for (i, px) in rgba.iter_mut().enumerate() {
+                if i % 5 == 2 {
+                    *px = [i as f32, 1.0 / (i + 1) as f32, 0.5, 1.0];
+                }
+            }
+            for passes in [1, 2, 50] {
+                let mut a = Page {
+                    width: w,
+                    height: h,
+                    rgba: rgba.clone(),
+                };
+                let mut b = Page {
+                    width: w,
+                    height: h,
+                    rgba: rgba.clone(),
+                };
+                dilate(&mut a, passes);
+                dilate_full_scan(&mut b, passes);
+                assert_eq!(bits(&a), bits(&b), "{w}×{h}, {passes} passes");
+            }
+        }
+    }
+
     /// Banded page building (texels in row order) puts every texel where the whole-list path
     /// (any order) does.
     #[test]
