@@ -44,10 +44,11 @@ pub struct Prepared {
     pub unwrap_key: String,
     /// The atlas came from `STEM.unwrap.bin` rather than xatlas.
     pub unwrap_cached: bool,
-    /// The bytes of `STEM.validity.bin`, where [`run`] found one: used if its key is the key
-    /// of this bake's samples ([`crate::validity::cache`]). Other callers (benchmarks, `lumel
-    /// accuracy`) leave it empty, so their times always include validity.
-    pub validity_cache: Option<Vec<u8>>,
+    /// Where [`run`] keeps the validity cache (`STEM.validity.bin`): read if it is there, of
+    /// the size these samples' verdicts take, and under their key ([`crate::validity::cache`]).
+    /// Other callers (benchmarks, `lumel accuracy`) leave it unset, so their times always
+    /// include validity.
+    pub validity_cache: Option<PathBuf>,
 }
 
 /// Hash of everything a bake's outputs depend on: lumel's version, the level file and its
@@ -279,7 +280,8 @@ pub struct Baked {
     pub dropped: crate::validity::Dropped,
     /// The verdicts came from the validity cache ([`Prepared::validity_cache`]).
     pub validity_cached: bool,
-    /// The validity cache to write for the next bake (`None` where it was taken as it was).
+    /// The validity cache to write for the next bake (`None` where it was taken as it was, or
+    /// where the bake keeps none).
     pub validity_cache: Option<Vec<u8>>,
 }
 
@@ -288,7 +290,7 @@ pub struct Baked {
 /// runs, as in the bake.
 pub fn texel_samples(p: &Prepared) -> (Samples, crate::validity::Dropped) {
     let (mut probe, mut samples) = rayon::join(|| probe_bvh(p), || rasterize(p));
-    let (dropped, _) = drop_invalid(p, &mut samples, &mut probe);
+    let dropped = drop_invalid(p, &mut samples, &mut probe).dropped;
     (samples, dropped)
 }
 
@@ -354,32 +356,46 @@ fn rasterize(p: &Prepared) -> Samples {
     }
 }
 
-/// Validity on `samples` with the probe BVH, whose box queries are then dropped: the verdicts
-/// from `p.validity_cache` where its key is these samples' (second: `None`), else computed
-/// (second: the cache file that holds them).
-fn drop_invalid(
-    p: &Prepared,
-    samples: &mut Samples,
-    probe: &mut Occluders,
-) -> (crate::validity::Dropped, Option<Vec<u8>>) {
+/// What validity made of a bake's samples.
+struct Validity {
+    dropped: crate::validity::Dropped,
+    /// The verdicts came from the cache file.
+    cached: bool,
+    /// The cache file to write (computed verdicts, where the bake keeps a cache).
+    file: Option<Vec<u8>>,
+}
+
+/// Validity on `samples` with the probe BVH, whose box queries are then dropped: where the
+/// bake keeps a validity cache ([`Prepared::validity_cache`]), the verdicts from it if its key
+/// is these samples', else computed and encoded for it; elsewhere simply computed.
+fn drop_invalid(p: &Prepared, samples: &mut Samples, probe: &mut Occluders) -> Validity {
     use crate::validity::{cache, close_up, invalid};
     let (texel_size, scale) = (1.0 / p.settings.texel_density, p.scene.extent());
-    let key = cache::key(samples, probe, texel_size, scale);
-    let cached =
-        (p.validity_cache.as_deref()).and_then(|b| cache::decode(b, key, samples.samples.len()));
-    let (bad, file) = match cached {
+    let n = samples.samples.len();
+    let key = (p.validity_cache.as_ref()).map(|_| cache::key(samples, probe, texel_size, scale));
+    let cached = (p.validity_cache.as_deref().zip(key))
+        .filter(|(f, _)| std::fs::metadata(f).is_ok_and(|m| m.len() == cache::file_size(n)))
+        .and_then(|(f, key)| cache::decode(&std::fs::read(f).ok()?, key, n));
+    let v = match cached {
         Some(bad) => {
             samples.triangles = Vec::new(); // as `invalid` leaves them
-            (bad, None)
+            Validity {
+                dropped: close_up(samples, &bad),
+                cached: true,
+                file: None,
+            }
         }
         None => {
             let bad = invalid(samples, probe, texel_size, scale);
-            let file = cache::encode(key, &bad);
-            (bad, Some(file))
+            Validity {
+                file: key.map(|k| cache::encode(k, &bad)),
+                dropped: close_up(samples, &bad),
+                cached: false,
+            }
         }
     };
     probe.drop_box_queries();
-    (close_up(samples, &bad), file)
+    v
 }
 
 /// bvh → raster → bake → post, on the backend `choice` names (`auto` re-bakes on the CPU when
@@ -415,7 +431,7 @@ pub fn bake_prepared_on(
     );
     p.timings.insert("bvh".into(), bvh_s);
     let mut t = Instant::now();
-    let (dropped, validity_cache) = drop_invalid(p, &mut samples, &mut probe);
+    let validity = drop_invalid(p, &mut samples, &mut probe);
     let occluders = own.as_ref().unwrap_or(&probe);
     p.timings.insert("validity".into(), lap(&mut t));
     p.timings.insert("raster".into(), raster_s);
@@ -504,9 +520,9 @@ pub fn bake_prepared_on(
         counters: out.counters,
         backend_name: backend.name().to_string(),
         adapter: backend.adapter(),
-        dropped,
-        validity_cached: validity_cache.is_none(),
-        validity_cache,
+        dropped: validity.dropped,
+        validity_cached: validity.cached,
+        validity_cache: validity.file,
     })
 }
 
@@ -535,7 +551,7 @@ pub fn run(job: &Job) -> Result<Report> {
     let total = Instant::now();
     let _probe = (job.backend == BackendChoice::Auto).then(crate::bake::gpu::HardwareProbe::start);
     let mut p = prepare(job)?;
-    p.validity_cache = std::fs::read(validity_cache_path(job)).ok();
+    p.validity_cache = Some(validity_cache_path(job));
     let baked = bake_prepared(&mut p, job.backend, job.progress)?;
     let mut t = Instant::now();
     let (mut report, mut st) = write_outputs(job, &mut p, &baked)?;

@@ -86,6 +86,11 @@ pub fn key(samples: &Samples, all: &Occluders, texel_size: f32, scene_scale: f32
     h.digest128()
 }
 
+/// The size of the file for `samples` samples' verdicts.
+pub fn file_size(samples: usize) -> u64 {
+    (MAGIC.len() + 16 + 8 + samples.div_ceil(8)) as u64
+}
+
 /// The file for `invalid` (one flag per sample) under `key`.
 pub fn encode(key: u128, invalid: &[bool]) -> Vec<u8> {
     let mut out = Vec::with_capacity(32 + invalid.len().div_ceil(8));
@@ -175,6 +180,7 @@ mod cache_test {
         for n in [0usize, 1, 7, 8, 9, 1000, 1003] {
             let invalid: Vec<bool> = (0..n).map(|k| (k * 7919) % 5 == 0).collect();
             let bytes = encode(42, &invalid);
+            assert_eq!(bytes.len() as u64, file_size(n));
             assert_eq!(decode(&bytes, 42, n), Some(invalid.clone()));
             assert_eq!(decode(&bytes, 43, n), None, "another key");
             assert_eq!(decode(&bytes, 42, n + 1), None, "another sample count");
