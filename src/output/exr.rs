@@ -126,19 +126,10 @@ fn block(page: &Page, y0: usize, lines: usize, half: bool, level: u8) -> Vec<u8>
     if packed.len() < n {
         packed
     } else {
-        // Raw: the samples as they are, line by line and channel by channel.
-        let mut raw = Vec::with_capacity(n);
-        for y in y0..y0 + lines {
-            let row = &page.rgba[y * w..(y + 1) * w];
-            for (_, k) in CHANNELS {
-                if half {
-                    raw.extend(row.iter().flat_map(|p| half_sample(p[k]).to_le_bytes()));
-                } else {
-                    raw.extend(row.iter().flat_map(|p| p[k].to_le_bytes()));
-                }
-            }
-        }
-        raw
+        // Raw: the samples as they are, line by line and channel by channel — the two halves
+        // of the split interleaved back (every sample has an even number of bytes).
+        let (evens, odds) = split.split_at(n / 2);
+        evens.iter().zip(odds).flat_map(|(&a, &b)| [a, b]).collect()
     }
 }
 

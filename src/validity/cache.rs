@@ -93,7 +93,7 @@ pub fn file_size(samples: usize) -> u64 {
 
 /// The file for `invalid` (one flag per sample) under `key`.
 pub fn encode(key: u128, invalid: &[bool]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(32 + invalid.len().div_ceil(8));
+    let mut out = Vec::with_capacity(file_size(invalid.len()) as usize);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&key.to_le_bytes());
     out.extend_from_slice(&(invalid.len() as u64).to_le_bytes());
