@@ -4,7 +4,7 @@
 //! order), offset off the surface, towards each of the first `--lights` point lights of its
 //! rig. Writes `mesh.bin` (the occluder triangles, 9 × f32 LE each, scene units), `rays.bin`
 //! (origin, direction, tmax: 7 × f32 LE each) and `lumel.bin` (1 byte per ray: occluded), then
-//! traces them on 1 thread and on every thread — with the bake's 4-wide BVH, and, for a ratio
+//! traces them on 1 thread and on every thread — with the bake's 8-wide BVH, and, for a ratio
 //! in the same run, with obvhs's CWBVH (the layout before it) — and prints the rates as JSON.
 //! `tools/bench_embree.py` runs this, traces the same files with Embree and prints the ratio.
 //!
@@ -220,7 +220,7 @@ fn main() -> Result<()> {
         "rays": rays.len(),
         "point_lights": point.len(),
         "occluded_fraction": occluded as f64 / rays.len() as f64,
-        "bvh": format!("lumel 4-wide, from obvhs PLOC {quality:?}"),
+        "bvh": format!("lumel 8-wide, from obvhs PLOC {quality:?}"),
         "bvh_build_s": build_s,
         "cwbvh_build_s": cw_build_s,
         "lumel": rates,

@@ -305,7 +305,7 @@ pub fn probe_bvh(p: &Prepared) -> Occluders {
 
 /// The CPU BVH layout for this bake, from about how many rays it traces (each sample's
 /// validity probes and a shadow ray per light; samples from the lightmapped area) per triangle:
-/// a level with several times more triangles than its lightmap has samples skips the 4-wide
+/// a level with several times more triangles than its lightmap has samples skips the 8-wide
 /// collapse.
 pub fn cpu_layout(p: &Prepared) -> crate::bvh::Layout {
     let rays = rays_estimate(&p.scene, &p.settings, p.plan.light_data.len());

@@ -1,4 +1,4 @@
-//! The reference backend: every sample on a rayon worker, occlusion through the 4-wide BVH
+//! The reference backend: every sample on a rayon worker, occlusion through the 8-wide BVH
 //! (`bvh::wide`; the binary tree for very fine meshes) with the watertight test.
 //! `shaders/bake.wgsl` is this file's `shade_sample` in WGSL — except the shadow cache
 //! (`Occluders::occluded_cached`, one slot per light per run of neighbouring samples), which

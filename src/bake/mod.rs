@@ -1,5 +1,5 @@
 //! The bake: per sample point, the Phong sum over the lights the plan kept. Two backends behind
-//! one interface — [`cpu`] (the reference: rayon + a 4-wide BVH) and [`gpu`] (a wgpu compute
+//! one interface — [`cpu`] (the reference: rayon + an 8-wide BVH) and [`gpu`] (a wgpu compute
 //! shader over an obvhs BVH2) — read the same [`BakeInput`] and return per-sample irradiance;
 //! [`reduce_to_texels`] then averages samples into texels in a fixed order, so the texel values do
 //! not depend on the backend's scheduling.

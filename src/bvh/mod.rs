@@ -1,7 +1,7 @@
 //! Occlusion queries: an obvhs BVH over every triangle that casts shadows.
 //!
 //! obvhs builds every tree (PLOC, reinsertion). The CPU backend and the validity probes traverse
-//! it collapsed into a 4-wide tree of plain f32 boxes ([`wide`]: measured faster than obvhs's
+//! it collapsed into an 8-wide tree of plain f32 boxes ([`wide`]: measured faster than obvhs's
 //! CWBVH, which STACK.md found the faster of obvhs's two CPU layouts) — or, where a bake traces
 //! too few rays per triangle to repay the collapse, the binary tree as built ([`cpu_layout`]);
 //! the GPU backend uploads a BVH2 as-is (`Bvh2Node` is 48 bytes, `repr(C)`) and walks it
@@ -27,10 +27,10 @@ pub use triangle::{WatertightRay, WatertightRays4};
 /// Which node layout to build.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Layout {
-    /// 4-wide BVH collapsed from PLOC's binary tree ([`wide`]): the CPU backend's and the
+    /// 8-wide BVH collapsed from PLOC's binary tree ([`wide`]): the CPU backend's and the
     /// validity probes' layout where a bake traces enough rays per triangle ([`cpu_layout`]).
     Wide,
-    /// obvhs's compressed wide BVH8. Not used by bakes since the 4-wide tree: kept as the
+    /// obvhs's compressed wide BVH8. Not used by bakes since lumel's own wide tree: kept as the
     /// reference the benchmarks and tests compare with.
     CwBvh,
     /// Binary BVH straight from PLOC and reinsertion (one triangle per leaf), traversed by
@@ -40,7 +40,8 @@ pub enum Layout {
     Bvh2,
 }
 
-/// Rays per triangle from which the 4-wide tree pays for its collapse on the CPU. Measured on
+/// Rays per triangle from which the wide tree pays for its collapse on the CPU. Measured (at four
+/// lanes; eight collapse as fast: zdm2's BVH stage 0.035–0.036 s either way) on
 /// this project's 2-core machine: collapsing PLOC's binary tree takes ≈ 0.1 µs of wall time per
 /// triangle (60 ms at 622k; single-threaded) and saves ≈ 22 ns of wall time per ray on two
 /// threads against obvhs's traversal of the binary tree (the room subdivided to 622k
@@ -144,7 +145,7 @@ pub struct Reach {
 pub const FACING_MARGIN: f32 = 1.0 / 16384.0;
 
 /// Box queries (validity's neighbourhoods) run on a binary BVH: the tree itself for
-/// [`Layout::Binary`], the one a 4-wide tree or a CWBVH was collapsed from (kept) otherwise.
+/// [`Layout::Binary`], the one an 8-wide tree or a CWBVH was collapsed from (kept) otherwise.
 struct BoxIndex {
     kept: Option<Bvh2>,
     /// For each of the binary BVH's primitive slots, the triangle's index in
@@ -174,7 +175,7 @@ impl Occluders {
     }
 
     /// A CPU layout that also answers box queries
-    /// ([`triangles_in_box`](Self::triangles_in_box)): a 4-wide tree or CWBVH keeps the binary
+    /// ([`triangles_in_box`](Self::triangles_in_box)): an 8-wide tree or CWBVH keeps the binary
     /// BVH it is collapsed from (about 64 bytes per triangle more) until
     /// [`drop_box_queries`](Self::drop_box_queries).
     pub fn build_with_box_queries(
@@ -738,7 +739,7 @@ impl Occluders {
     }
 
     /// Where the closest-hit walks of rays whose segments stay inside the box `[lo, hi]`
-    /// (world units) may start instead of the root ([`wide::Wide::entry`]): the 4-wide layout
+    /// (world units) may start instead of the root ([`wide::Wide::entry`]): the 8-wide layout
     /// only (`None` for the others, and for a box that is not finite).
     pub fn entry(&self, lo: Vec3, hi: Vec3) -> Option<wide::Entry> {
         let Tree::Wide(w) = &self.tree else {

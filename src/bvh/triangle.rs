@@ -107,7 +107,7 @@ impl WatertightRay {
 /// The watertight test four lanes at once, from each lane's sheared vertex coordinates (`x[k]`,
 /// `y[k]` for vertex k; `z` computed only if some lane may hit): [`WatertightRay::intersect`]'s
 /// steps in its order, so each lane is that function's answer bit for bit (∞ for a miss). Used
-/// for four triangles against one ray (the 4-wide BVH's leaves) and one triangle against four
+/// for four triangles against one ray (the wide BVH's leaves) and one triangle against four
 /// rays ([`WatertightRays4`]).
 #[inline(always)]
 pub(crate) fn intersect_lanes(

@@ -1,11 +1,16 @@
-//! A 4-wide BVH for CPU traversal: obvhs's binary tree (PLOC and reinsertion) collapsed so that
-//! each node holds its four children's boxes side by side, and a ray tests all four in one pass
-//! of SIMD arithmetic (Dammertz et al., "Shallow Bounding Volume Hierarchies for Fast SIMD Ray
-//! Tracing of Incoherent Rays", EGSR 2008; Wald et al., "Getting Rid of Packets", RT 2008).
+//! An 8-wide BVH for CPU traversal: obvhs's binary tree (PLOC and reinsertion) collapsed so that
+//! each node holds its eight children's boxes side by side, in two halves of four that a ray
+//! tests in two independent passes of 4-lane SIMD (Dammertz et al., "Shallow Bounding Volume
+//! Hierarchies for Fast SIMD Ray Tracing of Incoherent Rays", EGSR 2008; Wald et al., "Getting
+//! Rid of Packets", RT 2008). Eight lanes halve the levels a ray descends against four (the
+//! loads and branches of a descent, not the box arithmetic, are what a shadow ray waits on), and
+//! 4-lane SSE2 keeps one code path, the same on every x86-64 machine and in bit-identical
+//! arithmetic, with no runtime dispatch. Lanes fill from 0, so a node of at most four children
+//! skips its upper half.
 //!
 //! The collapse is one pass over the binary tree (after counting each subtree's triangles):
 //! each node takes its two children, then opens
-//! the inner child of largest surface area until it has four; a subtree of at most
+//! the inner child of largest surface area until it has eight; a subtree of at most
 //! [`LEAF_MAX`] triangles becomes one leaf. Triangles are renumbered in the order the leaves are
 //! made, so a leaf is a contiguous run. Boxes stay plain f32, so the test needs no
 //! dequantisation. The slab test is Ize's robust one ("Robust BVH Ray Traversal", JCGT 2013):
@@ -21,24 +26,51 @@ use obvhs::{bvh2::Bvh2, triangle::Triangle};
 const NONE: u32 = u32::MAX;
 /// Subtrees of at most this many triangles are one leaf.
 const LEAF_MAX: u32 = 4;
+/// Children per node: two halves of four lanes, each tested in one pass of 4-lane SIMD.
+const W: usize = 8;
 
-/// Four children: their boxes (each axis's four minima, then maxima), and per lane an inner
-/// node (`count` 0, `child` its index), a leaf (`count` triangles, `child` its [`Leaf`]) or
-/// nothing (`count` [`NONE`]; its box is all +∞, which no ray meets).
+/// Eight children: their boxes (per half of four lanes, each axis's four minima, then maxima),
+/// and per lane an inner node (`count` 0, `child` its index), a leaf (`count` triangles, `child`
+/// its [`Leaf`]) or nothing (`count` [`NONE`]; its box is all +∞, which no ray meets). Used
+/// lanes come first.
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(64))]
 struct Node {
-    /// `b[0]` the minima, `b[1]` the maxima, per axis.
-    b: [[Vec4; 3]; 2],
-    child: [u32; 4],
-    count: [u32; 4],
+    /// `b[h][0]` the minima, `b[h][1]` the maxima, per axis, of lanes 4h..4h + 4.
+    b: [[[Vec4; 3]; 2]; 2],
+    child: [u32; W],
+    count: [u32; W],
 }
 
 const EMPTY_NODE: Node = Node {
-    b: [[Vec4::INFINITY; 3]; 2],
-    child: [NONE; 4],
-    count: [NONE; 4],
+    b: [[[Vec4::INFINITY; 3]; 2]; 2],
+    child: [NONE; W],
+    count: [NONE; W],
 };
+
+impl Node {
+    #[inline(always)]
+    fn bound(&self, side: usize, axis: usize, lane: usize) -> f32 {
+        self.b[lane / 4][side][axis][lane % 4]
+    }
+    #[inline(always)]
+    fn set_bound(&mut self, side: usize, axis: usize, lane: usize, v: f32) {
+        self.b[lane / 4][side][axis][lane % 4] = v;
+    }
+    /// Lanes whose count is 0 (inner nodes), bit k for lane k: counts read as f32 bits, where 0
+    /// is +0.0, 1..=4 are subnormals (not zero: nothing here flushes them) and NONE a NaN.
+    #[inline(always)]
+    fn inner_mask(&self) -> u32 {
+        let c = self.count.map(f32::from_bits);
+        let lo = Vec4::new(c[0], c[1], c[2], c[3])
+            .cmpeq(Vec4::ZERO)
+            .bitmask();
+        let hi = Vec4::new(c[4], c[5], c[6], c[7])
+            .cmpeq(Vec4::ZERO)
+            .bitmask();
+        lo | hi << 4
+    }
+}
 
 /// 1 + 2γ₃, γₙ = nu / (1 − nu), u = 2⁻²⁴ (Ize 2013, with Pharr et al.'s γ bounds).
 const ROBUST: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
@@ -57,12 +89,23 @@ struct Leaf {
 }
 
 /// Where the closest-hit walk of short rays in one small region starts ([`Wide::entry`]): up to
-/// four lanes from deep in the tree, so the rays skip the levels above the region, which every
-/// one of them would otherwise test its way down.
+/// [`ENTRY_LANES`] lanes from deep in the tree, so the rays skip the levels above the region,
+/// which every one of them would otherwise test its way down. Half a node (128 bytes): validity
+/// keeps one per group of samples, up to one per triangle of a level, and eight lanes' worth
+/// cost 0.15 GB more at 1 M triangles (measured).
 #[derive(Clone, Copy, Debug)]
-pub struct Entry(Node);
+pub struct Entry {
+    b: [[Vec4; 3]; 2],
+    child: [u32; ENTRY_LANES],
+    count: [u32; ENTRY_LANES],
+    /// More of the root's lanes meet the box than an entry holds: walk from the root.
+    root: bool,
+}
 
-/// The 4-wide tree; node 0 is the root.
+/// Lanes of an [`Entry`].
+const ENTRY_LANES: usize = 4;
+
+/// The 8-wide tree; node 0 is the root.
 pub struct Wide {
     nodes: Vec<Node>,
     leaves: Vec<Leaf>,
@@ -92,16 +135,28 @@ impl BoxRay {
     }
 
     /// Which of the node's boxes the segment (0, tmax) meets (bit k for lane k), and each lane's
-    /// entry distance.
+    /// entry distance (per half; the upper half's +∞ when it is empty).
     #[inline(always)]
-    fn test(&self, n: &Node, tmax: f32) -> (u32, Vec4) {
+    fn test(&self, n: &Node, tmax: f32) -> (u32, [Vec4; 2]) {
+        let (m0, n0) = self.test4(&n.b[0], tmax);
+        // Lanes fill in order: an empty lane 4 means an empty upper half.
+        if n.count[4] == NONE {
+            return (m0, [n0, Vec4::INFINITY]);
+        }
+        let (m1, n1) = self.test4(&n.b[1], tmax);
+        (m0 | m1 << 4, [n0, n1])
+    }
+
+    /// One half of [`test`](Self::test): four lanes.
+    #[inline(always)]
+    fn test4(&self, n: &[[Vec4; 3]; 2], tmax: f32) -> (u32, Vec4) {
         let [nx, ny, nz] = self.near;
-        let t0x = (n.b[nx][0] - self.o[0]) * self.inv[0];
-        let t1x = (n.b[1 - nx][0] - self.o[0]) * self.inv[0];
-        let t0y = (n.b[ny][1] - self.o[1]) * self.inv[1];
-        let t1y = (n.b[1 - ny][1] - self.o[1]) * self.inv[1];
-        let t0z = (n.b[nz][2] - self.o[2]) * self.inv[2];
-        let t1z = (n.b[1 - nz][2] - self.o[2]) * self.inv[2];
+        let t0x = (n[nx][0] - self.o[0]) * self.inv[0];
+        let t1x = (n[1 - nx][0] - self.o[0]) * self.inv[0];
+        let t0y = (n[ny][1] - self.o[1]) * self.inv[1];
+        let t1y = (n[1 - ny][1] - self.o[1]) * self.inv[1];
+        let t0z = (n[nz][2] - self.o[2]) * self.inv[2];
+        let t1z = (n[1 - nz][2] - self.o[2]) * self.inv[2];
         let near = t0x.max(t0y).max(t0z).max(Vec4::ZERO);
         let far = (t1x.min(t1y).min(t1z) * ROBUST).min(Vec4::splat(tmax));
         (near.cmple(far).bitmask(), near)
@@ -271,13 +326,15 @@ impl Wide {
             Self::fill(&mut nodes[0], 0, src[0].aabb, count, at);
             return (Wide { nodes, leaves }, order);
         }
-        // (binary node, the 4-wide node its children fill), depth first.
+        // (binary node, the 8-wide node its children fill), depth first.
         let mut work = vec![(0u32, 0u32)];
         while let Some((at, dst)) = work.pop() {
             let first = src[at as usize].first_index;
-            let mut kids = [first, first + 1, NONE, NONE];
+            let mut kids = [NONE; W];
+            kids[0] = first;
+            kids[1] = first + 1;
             let mut n = 2;
-            while n < 4 {
+            while n < W {
                 // Open the inner child of largest area (the first of equals).
                 let mut best: Option<usize> = None;
                 for (k, &c) in kids[..n].iter().enumerate() {
@@ -297,7 +354,7 @@ impl Wide {
                 n += 1;
             }
             // Inner children are pushed in reverse so they are numbered and filled in order.
-            let mut inner = [(0u32, 0u32); 4];
+            let mut inner = [(0u32, 0u32); W];
             let mut m = 0;
             for (lane, &c) in kids[..n].iter().enumerate() {
                 if opens(c) {
@@ -348,15 +405,19 @@ impl Wide {
         const TINY: f32 = 7.888_609e-31; // 2^-100
         for axis in 0..3 {
             let (lo, hi) = (b.min[axis], b.max[axis]);
-            n.b[0][axis][lane] = lo.next_down().min(lo - TINY);
-            n.b[1][axis][lane] = hi.next_up().max(hi + TINY);
+            n.set_bound(0, axis, lane, lo.next_down().min(lo - TINY));
+            n.set_bound(1, axis, lane, hi.next_up().max(hi + TINY));
         }
         n.count[lane] = count;
         n.child[lane] = child;
     }
 
-    /// The first triangle (in leaf order) that blocks `wr`'s segment (0, tmax), if any; `dir`
-    /// is its direction with no negative zeros (the box test picks planes by sign).
+    /// A triangle that blocks `wr`'s segment (0, tmax), if any; `dir` is its direction with no
+    /// negative zeros (the box test picks planes by sign). Any blocker ends the walk, so the
+    /// order is for speed alone: a node's leaves first (the lowest triangle of a leaf that
+    /// blocks), then its highest inner lane directly, the others onto the stack (measured on
+    /// zdm2's shadow rays against a walk that pushed every inner lane: 5.8 → 6.0 M rays/s on one
+    /// thread at four lanes; sorting lanes by entry distance, near or far first, lost 10 %).
     #[inline]
     pub fn occluded(&self, wr: &WatertightRay, dir: Vec3A) -> Option<u32> {
         let ray = BoxRay::new(wr.origin, dir);
@@ -365,20 +426,28 @@ impl Wide {
         let mut at = 0u32;
         loop {
             let n = &self.nodes[at as usize];
-            let (mut mask, _) = ray.test(n, wr.tmax);
-            while mask != 0 {
-                let lane = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                let (child, count) = (n.child[lane], n.count[lane]);
-                if count == 0 {
-                    stack.push(child);
-                } else {
-                    let l = &self.leaves[child as usize];
-                    let hits = leaf_ray.distances(l).cmplt(leaf_ray.tmax).bitmask();
-                    if hits != 0 {
-                        return Some(l.first + hits.trailing_zeros());
-                    }
+            let (mask, _) = ray.test(n, wr.tmax);
+            let inner = n.inner_mask();
+            let mut leaves = mask & !inner;
+            while leaves != 0 {
+                let lane = leaves.trailing_zeros() as usize;
+                leaves &= leaves - 1;
+                let l = &self.leaves[n.child[lane] as usize];
+                let hits = leaf_ray.distances(l).cmplt(leaf_ray.tmax).bitmask();
+                if hits != 0 {
+                    return Some(l.first + hits.trailing_zeros());
                 }
+            }
+            let mut down = mask & inner;
+            if down != 0 {
+                let last = 31 - down.leading_zeros();
+                at = n.child[last as usize];
+                down &= !(1 << last);
+                while down != 0 {
+                    stack.push(n.child[down.trailing_zeros() as usize]);
+                    down &= down - 1;
+                }
+                continue;
             }
             match stack.pop() {
                 Some(next) => at = next,
@@ -397,7 +466,7 @@ impl Wide {
 
     /// An [`Entry`] for segments that lie in the box `[lo, hi]`: starting from the root's lanes
     /// that meet the box, a lane holding an inner node is replaced by that node's lanes that
-    /// meet it — largest box first — while at most four lanes remain. Every triangle whose box
+    /// meet it — largest box first — while at most eight lanes remain. Every triangle whose box
     /// meets `[lo, hi]` lies under one of them (a node's box holds its subtree's), so a segment
     /// inside the box meets nothing the entry's lanes do not lead to. A lane whose node has no
     /// lane meeting the box is dropped when opened; a box that meets nothing gets an empty entry.
@@ -408,10 +477,14 @@ impl Wide {
         );
         // The lanes of `n` whose box meets the query box (bit k for lane k).
         let meets = |n: &Node| {
-            let mut m = 0xF;
+            let mut m = 0xFF;
             for axis in 0..3 {
-                m &= n.b[0][axis].cmple(hi4[axis]).bitmask()
-                    & n.b[1][axis].cmpge(lo4[axis]).bitmask();
+                for h in 0..2 {
+                    m &= (n.b[h][0][axis].cmple(hi4[axis]).bitmask()
+                        & n.b[h][1][axis].cmpge(lo4[axis]).bitmask())
+                        << (4 * h)
+                        | 0xF << (4 - 4 * h);
+                }
             }
             m
         };
@@ -435,7 +508,7 @@ impl Wide {
                     ..Default::default()
                 };
             }
-            let e = [0, 1, 2].map(|a| n.b[1][a][l] - n.b[0][a][l]);
+            let e = [0, 1, 2].map(|a| n.bound(1, a, l) - n.bound(0, a, l));
             Lane {
                 node,
                 lane,
@@ -444,9 +517,18 @@ impl Wide {
                 inner: meets(&self.nodes[n.child[l] as usize]),
             }
         };
-        let mut front = [Lane::default(); 4];
+        let mut front = [Lane::default(); W];
         let mut len = 0;
         let mut m = meets(&self.nodes[0]);
+        let mut e = Entry {
+            b: [[Vec4::INFINITY; 3]; 2],
+            child: [NONE; ENTRY_LANES],
+            count: [NONE; ENTRY_LANES],
+            root: m.count_ones() as usize > ENTRY_LANES,
+        };
+        if e.root {
+            return e;
+        }
         while m != 0 {
             front[len] = lane_at(0, m.trailing_zeros());
             m &= m - 1;
@@ -457,7 +539,7 @@ impl Wide {
             let mut best: Option<usize> = None;
             for (k, f) in front[..len].iter().enumerate() {
                 if f.opens
-                    && len - 1 + f.inner.count_ones() as usize <= 4
+                    && len - 1 + f.inner.count_ones() as usize <= ENTRY_LANES
                     && best.is_none_or(|b| f.area > front[b].area)
                 {
                     best = Some(k);
@@ -475,18 +557,17 @@ impl Wide {
                 len += 1;
             }
         }
-        let mut e = EMPTY_NODE;
         for (lane, f) in front[..len].iter().enumerate() {
             let (src, l) = (&self.nodes[f.node as usize], f.lane as usize);
             for side in 0..2 {
                 for axis in 0..3 {
-                    e.b[side][axis][lane] = src.b[side][axis][l];
+                    e.b[side][axis][lane] = src.bound(side, axis, l);
                 }
             }
             e.child[lane] = src.child[l];
             e.count[lane] = src.count[l];
         }
-        Entry(e)
+        e
     }
 
     /// [`closest`](Self::closest) for a segment inside the box `entry` was made for, walked from
@@ -499,7 +580,15 @@ impl Wide {
         dir: Vec3A,
         bound: f32,
     ) -> Option<(f32, u32)> {
-        self.closest_from(&entry.0, wr, dir, bound)
+        if entry.root {
+            return self.closest(wr, dir, bound);
+        }
+        // The entry as a node whose upper half is empty (and so skipped).
+        let mut start = EMPTY_NODE;
+        start.b[0] = entry.b;
+        start.child[..ENTRY_LANES].copy_from_slice(&entry.child);
+        start.count[..ENTRY_LANES].copy_from_slice(&entry.count);
+        self.closest_from(&start, wr, dir, bound)
     }
 
     #[inline(always)]
@@ -518,8 +607,9 @@ impl Wide {
         let mut n = start;
         loop {
             let (mut mask, near) = ray.test(n, bound);
-            let near = near.to_array();
-            let mut order = [(0f32, 0usize); 4];
+            let (n0, n1) = (near[0].to_array(), near[1].to_array());
+            let near = [n0[0], n0[1], n0[2], n0[3], n1[0], n1[1], n1[2], n1[3]];
+            let mut order = [(0f32, 0usize); W];
             let mut k = 0;
             while mask != 0 {
                 let lane = mask.trailing_zeros() as usize;
@@ -609,21 +699,34 @@ mod wide_test {
             let tri = |k: u32| tris[b.primitive_indices[order[k as usize] as usize] as usize];
             let mut seen = vec![0u32; order.len()];
             let mut todo = vec![0usize];
+            let mut upper = 0;
             while let Some(at) = todo.pop() {
                 let node = &w.nodes[at];
-                for lane in 0..4 {
+                // Used lanes first: the traversal skips an upper half whose lane 4 is empty.
+                let used = node.count.iter().take_while(|&&c| c != NONE).count();
+                assert!(
+                    node.count[used..].iter().all(|&c| c == NONE),
+                    "{n}: lanes {:?}",
+                    node.count
+                );
+                upper += (used > 4) as u32;
+                for lane in 0..W {
                     let (child, count) = (node.child[lane], node.count[lane]);
-                    let lo = Vec3A::new(node.b[0][0][lane], node.b[0][1][lane], node.b[0][2][lane]);
-                    let hi = Vec3A::new(node.b[1][0][lane], node.b[1][1][lane], node.b[1][2][lane]);
+                    let corner =
+                        |side| Vec3A::from_array([0, 1, 2].map(|a| node.bound(side, a, lane)));
+                    let (lo, hi) = (corner(0), corner(1));
                     if count == NONE {
                         assert!(!lo.is_finite() && hi.x == f32::INFINITY);
                         continue;
                     }
                     if count == 0 {
                         let c = &w.nodes[child as usize];
-                        for l in (0..4).filter(|&l| c.count[l] != NONE) {
+                        for l in (0..W).filter(|&l| c.count[l] != NONE) {
                             for axis in 0..3 {
-                                assert!(c.b[0][axis][l] >= lo[axis] && c.b[1][axis][l] <= hi[axis]);
+                                assert!(
+                                    c.bound(0, axis, l) >= lo[axis]
+                                        && c.bound(1, axis, l) <= hi[axis]
+                                );
                             }
                         }
                         todo.push(child as usize);
@@ -642,6 +745,9 @@ mod wide_test {
                 }
             }
             assert!(seen.iter().all(|&s| s == 1), "{n}");
+            if n == 1000 {
+                assert!(upper > 10, "{upper} nodes use their upper half");
+            }
         }
     }
 
@@ -749,7 +855,7 @@ mod wide_test {
                 let half = Vec3A::new(r(), r(), r()) * [0.2, 2.0, 20.0][k % 3];
                 let (lo, hi) = (c - half, c + half);
                 let entry = w.entry(lo, hi);
-                if (0..4).any(|l| entry.0.child[l] != w.nodes[0].child[l]) {
+                if !entry.root && (0..ENTRY_LANES).any(|l| entry.child[l] != w.nodes[0].child[l]) {
                     deep += 1;
                 }
                 for _ in 0..4 {
