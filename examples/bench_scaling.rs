@@ -15,8 +15,11 @@
 //!
 //! ```text
 //! cargo run --release --example bench_scaling [-- --density 16] [--quick]
-//!     [--only texels|lights|samples|triangles] [--bvh fastest|fast|medium|slow]
+//!     [--only texels|lights|samples|triangles] [--bvh fastest|fast|medium|slow] [--keep]
 //! ```
+//!
+//! `--keep` leaves the generated levels (the subdivided rooms, the light rigs) in the folder it
+//! names at the end, to bake or profile one step on its own.
 use anyhow::Result;
 use glam::Vec3;
 use lumel::pipeline::{self, Job};
@@ -362,6 +365,10 @@ fn main() -> Result<()> {
     for (k, (eb, es), goal) in summary {
         println!("| {k} | {eb:.2} | {es:.2} | {goal} |");
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    if args.iter().any(|a| a == "--keep") {
+        println!("\nlevels kept in {}", dir.display());
+    } else {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
     Ok(())
 }
