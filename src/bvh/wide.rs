@@ -90,9 +90,9 @@ struct Leaf {
 
 /// Where the closest-hit walk of short rays in one small region starts ([`Wide::entry`]): up to
 /// [`ENTRY_LANES`] lanes from deep in the tree, so the rays skip the levels above the region,
-/// which every one of them would otherwise test its way down. Half a node (128 bytes): validity
-/// keeps one per group of samples, up to one per triangle of a level, and eight lanes' worth
-/// cost 0.15 GB more at 1 M triangles (measured).
+/// which every one of them would otherwise test its way down. About half a node (144 bytes):
+/// validity keeps one per group of samples, up to one per triangle of a level, and eight lanes'
+/// worth peaked 0.05–0.09 GB higher at 1 M triangles (measured).
 #[derive(Clone, Copy, Debug)]
 pub struct Entry {
     b: [[Vec4; 3]; 2],
