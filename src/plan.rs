@@ -70,9 +70,10 @@ pub fn triangles(scene: &Scene, keep: impl Fn(&MeshInstance) -> bool + Sync) -> 
         .instances
         .par_iter()
         .filter(|i| keep(i))
-        .flat_map_iter(|i| {
+        // Parallel within an instance too: a level may be one primitive of a million triangles.
+        .flat_map(|i| {
             i.triangles
-                .iter()
+                .par_iter()
                 .map(move |t| t.map(|k| i.positions[k as usize]))
         })
         .collect()

@@ -212,10 +212,15 @@ impl Occluders {
                 space: 1.0,
             };
         }
-        let (lo, hi) = tris.iter().flatten().fold(
-            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
-            |(lo, hi), p| (lo.min(*p), hi.max(*p)),
-        );
+        let empty = || (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+        // Minima and maxima are exact, so the parallel split does not change them.
+        let (lo, hi) = tris
+            .par_iter()
+            .fold(empty, |(lo, hi), t| {
+                let (a, b) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+                (lo.min(a), hi.max(b))
+            })
+            .reduce(empty, |(l0, h0), (l1, h1)| (l0.min(l1), h0.max(h1)));
         let space = occlusion_space(
             (hi - lo).max_element(),
             lo.abs().max(hi.abs()).max_element(),
