@@ -570,8 +570,8 @@ pub fn run(job: &Job) -> Result<Report> {
             &unwrap::cache::encode(&p.atlas, &p.unwrap_key),
         )?;
     }
-    if let Some(bytes) = &baked.validity_cache {
-        st.write(&validity_cache_path(job), bytes)?;
+    if let (Some(path), Some(bytes)) = (&p.validity_cache, &baked.validity_cache) {
+        st.write(path, bytes)?;
     }
     st.write(
         &dir.join(format!("{stem}.bake.json")),

@@ -739,6 +739,16 @@ mod validity_test {
         }
     }
 
+    /// The probe BVH over [`cluttered_floor`]'s triangles, as a bake with many rays per
+    /// triangle builds it (the wide layout, with box queries).
+    fn floor_occluders(tris: &[[Vec3; 3]]) -> Occluders {
+        Occluders::build_with_box_queries(
+            tris,
+            crate::bvh::Layout::Wide,
+            crate::bvh::BuildQuality::Medium,
+        )
+    }
+
     /// A floor of 200 triangles under 150 small triangles at random places and tilts (some
     /// crossing the floor) over seven tenths of it, and samples on the floor grouped by cell.
     fn cluttered_floor() -> (Vec<[Vec3; 3]>, Vec<Sample>, Vec<u32>) {
@@ -936,11 +946,7 @@ mod validity_test {
     #[test]
     fn neighbourhood_probes_meet_what_bvh_probes_meet() {
         let (tris, samples, cells) = cluttered_floor();
-        let all = Occluders::build_with_box_queries(
-            &tris,
-            crate::bvh::Layout::Wide,
-            crate::bvh::BuildQuality::Medium,
-        );
+        let all = floor_occluders(&tris);
         let (texel_size, scale) = (0.05, 3.0);
         // Neighbourhoods by cell, and by tile of one large triangle.
         let (texels, on_one, one) = on_one_triangle(&samples);
@@ -1149,11 +1155,7 @@ mod validity_test {
     #[test]
     fn a_crowded_neighbourhood_falls_back_to_the_bvh() {
         let (tris, samples, _) = cluttered_floor();
-        let all = Occluders::build_with_box_queries(
-            &tris,
-            crate::bvh::Layout::Wide,
-            crate::bvh::BuildQuality::Medium,
-        );
+        let all = floor_occluders(&tris);
         // One group for the whole floor: more than NEAR_LIMIT triangles near it.
         let one = vec![0; samples.len()];
         let one = Groups::per_triangle(&one);
