@@ -210,10 +210,29 @@ fn row_span(t: &[Vec2; 3], y0: f32) -> Option<(f32, f32)> {
 fn texel_box(t: &[Vec2; 3], size: u32) -> (std::ops::Range<u32>, std::ops::Range<u32>) {
     let (lo, hi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
     let range = |lo: f32, hi: f32| {
-        let a = lo.floor().max(0.0) as u32;
-        a..(hi.ceil() as u32).min(size).max(a + 1).min(size)
+        let a = floor_index(lo);
+        a..ceil_index(hi).min(size).max(a + 1).min(size)
     };
     (range(lo.x, hi.x), range(lo.y, hi.y))
+}
+
+// Texel indices from coordinates without `f32::floor`/`ceil`: the baseline x86-64 target has
+// no rounding instruction (SSE4.1), so those are libm calls, several per triangle and row.
+// `as` truncates toward zero and saturates (NaN → 0): the same integers as the float forms.
+
+/// ⌊x⌋ as an index, 0 below 0.
+fn floor_index(x: f32) -> u32 {
+    x.max(0.0) as u32
+}
+
+/// ⌈x⌉ as an index, 0 below 0.
+fn ceil_index(x: f32) -> u32 {
+    let t = x.max(0.0) as u32;
+    if (t as f32) < x {
+        t.saturating_add(1)
+    } else {
+        t
+    }
 }
 
 /// Every texel of the triangle's box, in `rows`, that the triangle overlaps (touching counts),
@@ -230,8 +249,12 @@ fn covered_texels(
             continue;
         };
         // Texels [x, x + 1] meeting [lo, hi]: x + 1 ≥ lo and x ≤ hi.
-        let x0 = ((lo.ceil() - 1.0).max(0.0) as u32).max(cols.start);
-        let x1 = ((hi.floor() + 1.0).max(0.0) as u32).min(cols.end);
+        let x0 = ceil_index(lo).saturating_sub(1).max(cols.start);
+        let x1 = if hi >= 0.0 {
+            floor_index(hi).saturating_add(1).min(cols.end)
+        } else {
+            0
+        };
         for x in x0..x1 {
             emit(x, y);
         }
@@ -240,6 +263,8 @@ fn covered_texels(
 
 /// Rows of a page rasterised as one piece of work ([`texel_pairs`]).
 const BAND_ROWS: u32 = 16;
+/// Triangles whose bands [`texel_pairs`] counts and lists as one piece of work.
+const TRI_CHUNK: usize = 1 << 14;
 
 /// Generate the samples of every covered texel of the atlas.
 pub fn rasterize(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) -> Samples {
@@ -253,23 +278,26 @@ pub fn rasterize_traced(scene: &Scene, atlas: &Atlas, samples_per_texel: u32) ->
 
 fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: bool) -> Samples {
     let size = atlas.page_size;
-    // Gather triangles in a fixed order (instance, triangle).
-    let tris: Vec<UvTri> = atlas
-        .instances
-        .par_iter()
-        .enumerate()
-        .flat_map_iter(|(ai, iu)| {
-            iu.triangles.iter().enumerate().map(move |(k, t)| {
-                let v = t.map(|k| &iu.vertices[k as usize]);
-                UvTri {
-                    uv: v.map(|v| v.uv),
-                    page: v[0].page,
-                    atlas_instance: ai as u32,
-                    tri: k as u32,
-                }
-            })
-        })
-        .collect();
+    // Gather triangles in a fixed order (instance, triangle), each instance's in parallel
+    // straight into place (a flattening collect was a fifth of a 622k-triangle raster).
+    let mut tris: Vec<UvTri> =
+        Vec::with_capacity(atlas.instances.iter().map(|iu| iu.triangles.len()).sum());
+    for (ai, iu) in atlas.instances.iter().enumerate() {
+        let uv_tri = |(k, t): (usize, &[u32; 3])| {
+            let v = t.map(|k| &iu.vertices[k as usize]);
+            UvTri {
+                uv: v.map(|v| v.uv),
+                page: v[0].page,
+                atlas_instance: ai as u32,
+                tri: k as u32,
+            }
+        };
+        if iu.triangles.len() < 4096 {
+            tris.extend(iu.triangles.iter().enumerate().map(uv_tri));
+        } else {
+            tris.par_extend(iu.triangles.par_iter().enumerate().map(uv_tri));
+        }
+    }
     let pairs = texel_pairs(&tris, size);
 
     // Runs of equal texel keys, one per covered texel: where each starts (found in parallel, in
@@ -406,23 +434,51 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
     // Each triangle's bands, found once (in parallel).
     let ranges: Vec<std::ops::Range<usize>> = tris.par_iter().map(bands_of).collect();
     let bands = ranges.iter().map(|r| r.end).max().unwrap_or(0);
-    // Each band's triangles, in triangle order (a counting pass, then a fill).
+    // Each band's triangles, in triangle order: counted per chunk of triangles, then every
+    // chunk fills its share of each band's list — the chunks side by side, the lists as a
+    // serial pass would fill them.
+    let counts: Vec<Vec<u32>> = ranges
+        .par_chunks(TRI_CHUNK)
+        .map(|rs| {
+            let mut c = vec![0u32; bands];
+            for r in rs {
+                for b in r.clone() {
+                    c[b] += 1;
+                }
+            }
+            c
+        })
+        .collect();
     let mut start = vec![0u32; bands + 1];
-    for r in &ranges {
-        for b in r.clone() {
-            start[b + 1] += 1;
-        }
-    }
     for b in 0..bands {
-        start[b + 1] += start[b];
+        start[b + 1] = start[b] + counts.iter().map(|c| c[b]).sum::<u32>();
     }
-    let mut at = start.clone();
     let mut members = vec![0u32; start[bands] as usize];
-    for (ti, r) in ranges.into_iter().enumerate() {
-        for b in r {
-            members[at[b] as usize] = ti as u32;
-            at[b] += 1;
+    {
+        // Band by band, chunk by chunk: chunk c's slice of every band.
+        let mut shares: Vec<Vec<&mut [u32]>> =
+            counts.iter().map(|_| Vec::with_capacity(bands)).collect();
+        let mut rest = &mut members[..];
+        for b in 0..bands {
+            for (count, share) in counts.iter().zip(shares.iter_mut()) {
+                let (part, tail) = rest.split_at_mut(count[b] as usize);
+                share.push(part);
+                rest = tail;
+            }
         }
+        shares
+            .into_par_iter()
+            .zip(ranges.par_chunks(TRI_CHUNK))
+            .enumerate()
+            .for_each(|(c, (mut share, rs))| {
+                let mut at = vec![0usize; bands];
+                for (k, r) in rs.iter().enumerate() {
+                    for b in r.clone() {
+                        share[b][at[b]] = (c * TRI_CHUNK + k) as u32;
+                        at[b] += 1;
+                    }
+                }
+            });
     }
     let band_texels = (BAND_ROWS * size) as usize;
     let band_of = |b: usize| ((b / per_page) as u32, (b % per_page) as u32 * BAND_ROWS);
@@ -562,6 +618,11 @@ mod raster_test {
     fn overlaps(t: &[Vec2; 3], x: f32, y: f32) -> bool {
         let lo = Vec2::new(x, y);
         let hi = lo + Vec2::ONE;
+        // The texel's own axes, then the triangle's edge normals.
+        let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
+        if thi.x < lo.x || tlo.x > hi.x || thi.y < lo.y || tlo.y > hi.y {
+            return false;
+        }
         let corners = [lo, Vec2::new(hi.x, lo.y), hi, Vec2::new(lo.x, hi.y)];
         for k in 0..3 {
             let e = t[(k + 1) % 3] - t[k];
@@ -587,7 +648,9 @@ mod raster_test {
         for k in 0..2000 {
             // Triangles from slivers to several texels wide, some with a horizontal edge.
             let scale = [0.3, 2.0, 9.0][k % 3];
-            let mut v = || Vec2::new(r(), r()) * scale + Vec2::splat(3.0);
+            // Every fifth straddles the page's corner (some wholly off it).
+            let at = if k % 5 == 0 { -0.5 * scale } else { 3.0 };
+            let mut v = || Vec2::new(r(), r()) * scale + Vec2::splat(at);
             let mut t = [v(), v(), v()];
             if k % 7 == 0 {
                 t[1].y = t[0].y;
@@ -605,7 +668,7 @@ mod raster_test {
             let mut got = Vec::new();
             covered_texels(&t, 16, 0..16, |x, y| got.push((x, y)));
             assert_eq!(got, want, "{t:?}");
-            assert!(!got.is_empty());
+            assert!(!got.is_empty() || k % 5 == 0);
         }
     }
 
@@ -615,10 +678,15 @@ mod raster_test {
     fn texel_pairs_are_the_covered_texels_sorted() {
         let mut r = crate::lights::unit_stream(5);
         let size = 100; // not a multiple of BAND_ROWS: the last band is short
-        let tris: Vec<UvTri> = (0..400)
+        // More than two chunks of triangles: the first 400 of every size, the rest small.
+        let tris: Vec<UvTri> = (0..2 * TRI_CHUNK + 400)
             .map(|k| {
                 let c = Vec2::new(r(), r()) * size as f32;
-                let span = [0.3, 3.0, 20.0, 120.0][k % 4];
+                let span = if k < 400 {
+                    [0.3, 3.0, 20.0, 120.0][k % 4]
+                } else {
+                    [0.3, 3.0][k % 2]
+                };
                 let mut v = || c + (Vec2::new(r(), r()) - 0.5) * span;
                 UvTri {
                     uv: [v(), v(), v()],
@@ -638,6 +706,31 @@ mod raster_test {
         assert!(want.len() > 10_000, "{}", want.len());
         assert_eq!(texel_pairs(&tris, size), want);
         assert!(texel_pairs(&[], size).is_empty());
+    }
+
+    #[test]
+    fn index_rounding_is_floor_and_ceil() {
+        let mut xs = vec![
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -0.0,
+            0.0,
+            16_777_216.0,
+            5.0e9,
+            -5.0e9,
+        ];
+        let mut r = crate::lights::unit_stream(9);
+        for k in -300..300 {
+            xs.push(k as f32 * 0.25);
+            xs.push((r() - 0.5) * 5000.0);
+            let x = k as f32 + 1000.0;
+            xs.extend([x, f32::from_bits(x.to_bits() + 1), f32::from_bits(x.to_bits() - 1)]);
+        }
+        for x in xs {
+            assert_eq!(floor_index(x), x.floor().max(0.0) as u32, "{x}");
+            assert_eq!(ceil_index(x), x.ceil() as u32, "{x}");
+        }
     }
 
     #[test]

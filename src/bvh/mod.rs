@@ -743,6 +743,11 @@ impl Occluders {
         self.closest_cached(origin, dir, tmax, &mut none, None)
     }
 
+    /// Can [`entry`](Self::entry) make entries (the 8-wide layout)?
+    pub fn has_entries(&self) -> bool {
+        matches!(self.tree, Tree::Wide(_))
+    }
+
     /// Where the closest-hit walks of rays whose segments stay inside the box `[lo, hi]`
     /// (world units) may start instead of the root ([`wide::Wide::entry`]): the 8-wide layout
     /// only (`None` for the others, and for a box that is not finite).

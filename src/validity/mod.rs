@@ -445,6 +445,12 @@ impl Neighbourhoods {
         if !all.has_box_queries() || groups.of.len() != samples.len() {
             return None;
         }
+        // Finely tessellated geometry with no BVH entries to make (a layout without them):
+        // every group would be "too small to gather, probe from the root" ([`Self::group`]),
+        // which is what no neighbourhoods at all say — without a pass over the samples.
+        if !all.has_entries() && groups.weight.iter().all(|&w| w < MIN_SAMPLES) {
+            return None;
+        }
         let faces = groups.weight.len();
         let boxes = per_group(
             samples.len(),
@@ -626,29 +632,38 @@ pub fn invalid(
     // SCREEN_TEXELS, no sample of the texel (all within a texel of it) can be within reach of
     // a back face, and its other samples need no closer look. Most of a level's samples stop
     // before any probe: nothing near their triangle rises above their face within reach.
-    let bad: Vec<bool> = samples
-        .texels
-        .par_chunks(RUN)
-        .flat_map_iter(|run| {
+    // Each run of texels writes its samples' flags straight into its slice of the answer (the
+    // texels' samples follow one another), not into a list joined afterwards.
+    let mut bad = vec![false; samples.samples.len()];
+    let mut slices = Vec::with_capacity(samples.texels.len().div_ceil(RUN));
+    let mut rest = &mut bad[..];
+    for run in samples.texels.chunks(RUN) {
+        let n = run.iter().map(|t| t.count as usize).sum();
+        let (slice, tail) = rest.split_at_mut(n);
+        slices.push(slice);
+        rest = tail;
+    }
+    (samples.texels.par_chunks(RUN))
+        .zip(slices)
+        .for_each(|(run, out)| {
             let mut prober = Prober::new(all, texel_size, scene_scale);
-            let mut out = Vec::with_capacity(run.len());
+            let mut out = out.iter_mut();
+            let mut push = |b: bool| *out.next().expect("a flag per sample") = b;
             for t in run {
                 let (first, count) = (t.first as usize, t.count as usize);
                 let s0 = &samples.samples[first];
                 if count == 1 {
                     // Nothing to screen for: the one sample's own probes (shorter) decide.
-                    out.push(prober.inside(s0, near_of(first)));
+                    push(prober.inside(s0, near_of(first)));
                     continue;
                 }
                 let (near, first_inside) = prober.screen(s0, near_of(first));
-                out.push(first_inside);
+                push(first_inside);
                 for k in first + 1..first + count {
-                    out.push(near && prober.inside(&samples.samples[k], near_of(k)));
+                    push(near && prober.inside(&samples.samples[k], near_of(k)));
                 }
             }
-            out
-        })
-        .collect();
+        });
     bad
 }
 
@@ -1171,5 +1186,35 @@ mod validity_test {
             crate::bvh::BuildQuality::Medium,
         );
         assert!(Neighbourhoods::gather(&samples, &runs, &one, &plain, 0.05, 3.0).is_none());
+    }
+
+    #[test]
+    fn fine_geometry_without_entries_gathers_no_neighbourhoods() {
+        let (tris, samples, _) = cluttered_floor();
+        let runs = texel_runs(samples.len(), false);
+        // A triangle per sample: every group lighter than MIN_SAMPLES.
+        let fine = Groups::per_triangle(&(0..samples.len() as u32).collect::<Vec<_>>());
+        let binary = Occluders::build_with_box_queries(
+            &tris,
+            crate::bvh::Layout::Binary,
+            crate::bvh::BuildQuality::Medium,
+        );
+        assert!(Neighbourhoods::gather(&samples, &runs, &fine, &binary, 0.05, 3.0).is_none());
+        // What the skipped pass would have said of each group: no neighbourhood, no entry —
+        // the same as none gathered.
+        let (mut out, mut backs) = (Vec::new(), Vec::new());
+        for s in &samples {
+            let mut g = Gathered::EMPTY;
+            g.add(Vec3::from(s.position), Vec3::Y, false);
+            let r = Neighbourhoods::group(&g, 1, &binary, 0.05, &mut out, &mut backs);
+            assert!(matches!(r, Gather::Crowded(None)));
+        }
+        // The same groups on the wide layout still get their entries.
+        let wide = floor_occluders(&tris);
+        let near = Neighbourhoods::gather(&samples, &runs, &fine, &wide, 0.05, 3.0).unwrap();
+        assert!((0..samples.len() as u32).all(|g| near.of(g).entry.is_some()));
+        // And heavy groups on the binary layout still get their neighbourhoods.
+        let one = Groups::per_triangle(&vec![0; samples.len()]);
+        assert!(Neighbourhoods::gather(&samples, &runs, &one, &binary, 0.05, 3.0).is_some());
     }
 }
