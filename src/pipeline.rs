@@ -41,7 +41,8 @@ pub struct Prepared {
     pub trace_samples: bool,
     /// Everything the outputs depend on, hashed (the report records it; `--check` compares it).
     pub bake_key: String,
-    pub unwrap_key: String,
+    /// The unwrap cache's key (`None` with `--keep-uvs`, which keeps no unwrap cache).
+    pub unwrap_key: Option<String>,
     /// The atlas came from `STEM.unwrap.bin` rather than xatlas.
     pub unwrap_cached: bool,
     /// Where [`run`] keeps the validity cache (`STEM.validity.bin`): read if it is there, of
@@ -58,9 +59,11 @@ pub fn bake_key(job: &Job, scene: &Scene, settings: &Settings, input_sha: &str) 
     let mut h = sha2::Sha256::new();
     h.update(crate::VERSION.as_bytes());
     h.update(input_sha.as_bytes());
+    // Buffers through XXH3-128 first (≈ 6 GB/s a core against sha256's ≈ 1; a level's
+    // buffers run to 100 MB): the key detects change, it guards against no adversary.
     for b in &scene.source.buffers {
         h.update((b.len() as u64).to_le_bytes());
-        h.update(b);
+        h.update(xxhash_rust::xxh3::xxh3_128(b).to_le_bytes());
     }
     if let Some(l) = &job.lights {
         let bytes = std::fs::read(l).with_context(|| format!("{}: cannot read", l.display()))?;
@@ -186,10 +189,14 @@ pub fn prepare(job: &Job) -> Result<Prepared> {
             settings.texel_density
         );
     }
-    let unwrap_key = unwrap::cache::key(&scene, &opts);
-    let cached = std::fs::read(unwrap_cache_path(job))
-        .ok()
-        .and_then(|b| unwrap::cache::decode(&b, &unwrap_key, &scene));
+    // With --keep-uvs the "unwrap" only reads the asset's TEXCOORD_1, which is faster than
+    // hashing the geometry for a cache key and decoding the cache (622k triangles: 0.085 s
+    // against 0.11 s, and a 40 MB file written every bake): no cache.
+    let unwrap_key = (!settings.keep_uvs).then(|| unwrap::cache::key(&scene, &opts));
+    let cached = unwrap_key.as_ref().and_then(|key| {
+        let b = std::fs::read(unwrap_cache_path(job)).ok()?;
+        unwrap::cache::decode(&b, key, &scene)
+    });
     let unwrap_cached = cached.is_some();
     let atlas = match cached {
         Some(a) => a,
@@ -564,10 +571,10 @@ pub fn run(job: &Job) -> Result<Report> {
     let dir = &job.out_dir;
     let stem = stem_of(&job.input);
     report.output_sha256 = st.hashes();
-    if !p.unwrap_cached {
+    if let (false, Some(key)) = (p.unwrap_cached, &p.unwrap_key) {
         st.write(
             &unwrap_cache_path(job),
-            &unwrap::cache::encode(&p.atlas, &p.unwrap_key),
+            &unwrap::cache::encode(&p.atlas, key),
         )?;
     }
     if let (Some(path), Some(bytes)) = (&p.validity_cache, &baked.validity_cache) {

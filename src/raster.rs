@@ -725,7 +725,11 @@ mod raster_test {
             xs.push(k as f32 * 0.25);
             xs.push((r() - 0.5) * 5000.0);
             let x = k as f32 + 1000.0;
-            xs.extend([x, f32::from_bits(x.to_bits() + 1), f32::from_bits(x.to_bits() - 1)]);
+            xs.extend([
+                x,
+                f32::from_bits(x.to_bits() + 1),
+                f32::from_bits(x.to_bits() - 1),
+            ]);
         }
         for x in xs {
             assert_eq!(floor_index(x), x.floor().max(0.0) as u32, "{x}");

@@ -407,6 +407,12 @@ fn keep_uvs_bakes_into_the_assets_own_lightmap_uvs() {
     for (x, y) in a.instances.iter().zip(&b.instances) {
         assert!(pairs(x) == pairs(y), "{}: lightmap UVs changed", x.name);
     }
+    // Nothing to cache: the asset's UVs are read again each bake, and no unwrap cache is kept.
+    assert!(!out.join("MixedLightingExample.unwrap.bin").exists());
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("MixedLightingExample.bake.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["unwrap_cached"], false);
     // A level without TEXCOORD_1 is an error naming the primitive.
     let bare = d.join("bare.gltf");
     lit_box_scene().write_gltf(&bare);

@@ -100,17 +100,21 @@ impl Drop for Staging {
     }
 }
 
-/// `bytes` written under `dest`'s temporary name (removed again if the write fails).
+/// `bytes` written under `dest`'s temporary name (removed again if the write fails) and
+/// hashed, side by side: a re-exported level of a million triangles is 100 MB or more, and
+/// its copy into the page cache and its sha256 are about as long as each other.
 fn stage(dest: &Path, bytes: &[u8]) -> Result<Staged> {
     let tmp = tmp_name(dest);
-    if let Err(e) = std::fs::write(&tmp, bytes) {
+    let (written, sha256) =
+        rayon::join(|| std::fs::write(&tmp, bytes), || report::sha256_hex(bytes));
+    if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
         return Err(e).with_context(|| format!("cannot write {}", tmp.display()));
     }
     Ok(Staged {
         tmp,
         dest: dest.to_path_buf(),
-        sha256: report::sha256_hex(bytes),
+        sha256,
     })
 }
 

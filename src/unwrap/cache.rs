@@ -10,6 +10,7 @@ use super::{Atlas, InstanceUv, UnwrapOptions, UvVertex};
 use crate::scene::Scene;
 use glam::Vec2;
 use sha2::Digest;
+use xxhash_rust::xxh3::xxh3_128;
 
 const MAGIC: &[u8; 8] = b"LUMELUV1";
 
@@ -34,13 +35,16 @@ pub fn key(scene: &Scene, opts: &UnwrapOptions) -> String {
             continue;
         }
         h.update(inst.texel_density.unwrap_or(0.0).to_le_bytes());
-        h.update(bytemuck::cast_slice::<_, u8>(&inst.positions));
-        h.update(bytemuck::cast_slice::<_, u8>(&inst.normals));
-        h.update(bytemuck::cast_slice::<_, u8>(&inst.triangles));
+        // The geometry through XXH3-128 first (≈ 6 GB/s a core against sha256's ≈ 1): the key
+        // detects change, it guards against no adversary.
+        let mut digest = |bytes: &[u8]| h.update(xxh3_128(bytes).to_le_bytes());
+        digest(bytemuck::cast_slice(&inst.positions));
+        digest(bytemuck::cast_slice(&inst.normals));
+        digest(bytemuck::cast_slice(&inst.triangles));
         if opts.keep_uvs
             && let Some(uv) = &inst.uv1
         {
-            h.update(bytemuck::cast_slice::<_, u8>(uv));
+            digest(bytemuck::cast_slice(uv));
         }
     }
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
