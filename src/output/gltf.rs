@@ -38,10 +38,13 @@ impl Bin {
         self.align();
         let stride = if vertex { size.div_ceil(4) * 4 } else { size };
         let off = self.data.len();
-        for i in 0..count {
-            self.data
-                .extend_from_slice(&elems[i * size..(i + 1) * size]);
-            self.data.extend(std::iter::repeat_n(0u8, stride - size));
+        if stride == size {
+            self.data.extend_from_slice(&elems[..size * count]);
+        } else {
+            for e in elems[..size * count].chunks_exact(size) {
+                self.data.extend_from_slice(e);
+                self.data.extend(std::iter::repeat_n(0u8, stride - size));
+            }
         }
         let mut v = json!({"buffer": 0, "byteOffset": off, "byteLength": stride * count});
         if vertex {
@@ -62,36 +65,30 @@ impl Bin {
     }
 }
 
-fn component_values(raw: &[u8], t: DataType) -> Vec<f64> {
+/// Component `c` (of `size` bytes) as f64.
+fn component_value(c: &[u8], t: DataType) -> f64 {
     match t {
-        DataType::I8 => raw.iter().map(|&b| b as i8 as f64).collect(),
-        DataType::U8 => raw.iter().map(|&b| b as f64).collect(),
-        DataType::I16 => raw
-            .chunks_exact(2)
-            .map(|c| i16::from_le_bytes([c[0], c[1]]) as f64)
-            .collect(),
-        DataType::U16 => raw
-            .chunks_exact(2)
-            .map(|c| u16::from_le_bytes([c[0], c[1]]) as f64)
-            .collect(),
-        DataType::U32 => raw
-            .chunks_exact(4)
-            .map(|c| u32::from_le_bytes(c.try_into().unwrap()) as f64)
-            .collect(),
-        DataType::F32 => raw
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
-            .collect(),
+        DataType::I8 => c[0] as i8 as f64,
+        DataType::U8 => c[0] as f64,
+        DataType::I16 => i16::from_le_bytes([c[0], c[1]]) as f64,
+        DataType::U16 => u16::from_le_bytes([c[0], c[1]]) as f64,
+        DataType::U32 => u32::from_le_bytes(c.try_into().unwrap()) as f64,
+        DataType::F32 => f32::from_le_bytes(c.try_into().unwrap()) as f64,
     }
 }
 
 fn min_max(raw: &[u8], t: DataType, dims: usize) -> (Value, Value) {
-    let v = component_values(raw, t);
+    let size = match t {
+        DataType::I8 | DataType::U8 => 1,
+        DataType::I16 | DataType::U16 => 2,
+        DataType::U32 | DataType::F32 => 4,
+    };
     let mut lo = vec![f64::INFINITY; dims];
     let mut hi = vec![f64::NEG_INFINITY; dims];
-    for (i, x) in v.iter().enumerate() {
-        lo[i % dims] = lo[i % dims].min(*x);
-        hi[i % dims] = hi[i % dims].max(*x);
+    for (i, c) in raw.chunks_exact(size).enumerate() {
+        let x = component_value(c, t);
+        lo[i % dims] = lo[i % dims].min(x);
+        hi[i % dims] = hi[i % dims].max(x);
     }
     let fix = |a: Vec<f64>| -> Value {
         Value::Array(
@@ -243,9 +240,9 @@ pub fn export(
                 let gather = |acc: &gltf::Accessor, bin: &mut Bin, what: &str| -> Result<usize> {
                     let raw = read_raw(acc, &src.buffers).map_err(|e| anyhow!("{what}: {e}"))?;
                     let size = acc.size();
-                    let mut g = Vec::with_capacity(size * xrefs.len());
-                    for &x in &xrefs {
-                        g.extend_from_slice(&raw[x * size..(x + 1) * size]);
+                    let mut g = vec![0u8; size * xrefs.len()];
+                    for (o, &x) in g.chunks_exact_mut(size).zip(&xrefs) {
+                        o.copy_from_slice(&raw[x * size..(x + 1) * size]);
                     }
                     let view = bin.push_view(&g, size, xrefs.len(), true);
                     let dims = acc.dimensions().multiplicity();

@@ -66,9 +66,14 @@ pub fn read_raw(acc: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u8>, St
         let bytes = slice_of(&view, buffers)?;
         let stride = view.stride().unwrap_or(size).max(size);
         check_span(bytes, acc.offset(), stride, size, count, &what)?;
-        for i in 0..count {
-            let s = acc.offset() + i * stride;
-            out[i * size..(i + 1) * size].copy_from_slice(&bytes[s..s + size]);
+        if stride == size {
+            // Tightly packed (most exporters): one copy.
+            out.copy_from_slice(&bytes[acc.offset()..acc.offset() + size * count]);
+        } else {
+            for (i, o) in out.chunks_exact_mut(size).enumerate() {
+                let s = acc.offset() + i * stride;
+                o.copy_from_slice(&bytes[s..s + size]);
+            }
         }
     }
     if let Some(sparse) = acc.sparse() {
@@ -128,22 +133,26 @@ pub fn read_f32(acc: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<(Vec<f32>, 
     let t = acc.data_type();
     let cs = component_size(t);
     let norm = acc.normalized();
-    let mut out = Vec::with_capacity(raw.len() / cs);
-    for c in raw.chunks_exact(cs) {
-        let v = match t {
-            DataType::F32 => f32::from_le_bytes(c.try_into().unwrap()),
-            DataType::U8 if norm => c[0] as f32 / 255.0,
-            DataType::U16 if norm => u16::from_le_bytes([c[0], c[1]]) as f32 / 65535.0,
-            DataType::I8 if norm => (c[0] as i8 as f32 / 127.0).max(-1.0),
-            DataType::I16 if norm => (i16::from_le_bytes([c[0], c[1]]) as f32 / 32767.0).max(-1.0),
-            DataType::U8 => c[0] as f32,
-            DataType::I8 => c[0] as i8 as f32,
-            DataType::U16 => u16::from_le_bytes([c[0], c[1]]) as f32,
-            DataType::I16 => i16::from_le_bytes([c[0], c[1]]) as f32,
-            DataType::U32 => u32::from_le_bytes(c.try_into().unwrap()) as f32,
-        };
-        out.push(v);
-    }
+    let convert = |c: &[u8]| match t {
+        DataType::F32 => f32::from_le_bytes(c.try_into().unwrap()),
+        DataType::U8 if norm => c[0] as f32 / 255.0,
+        DataType::U16 if norm => u16::from_le_bytes([c[0], c[1]]) as f32 / 65535.0,
+        DataType::I8 if norm => (c[0] as i8 as f32 / 127.0).max(-1.0),
+        DataType::I16 if norm => (i16::from_le_bytes([c[0], c[1]]) as f32 / 32767.0).max(-1.0),
+        DataType::U8 => c[0] as f32,
+        DataType::I8 => c[0] as i8 as f32,
+        DataType::U16 => u16::from_le_bytes([c[0], c[1]]) as f32,
+        DataType::I16 => i16::from_le_bytes([c[0], c[1]]) as f32,
+        DataType::U32 => u32::from_le_bytes(c.try_into().unwrap()) as f32,
+    };
+    // Floats (nearly every attribute) decoded in one pass the compiler can vectorise.
+    let out = if t == DataType::F32 {
+        raw.chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect()
+    } else {
+        raw.chunks_exact(cs).map(convert).collect()
+    };
     Ok((out, n))
 }
 
@@ -165,4 +174,47 @@ pub fn read_u32(acc: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<Vec<u32>, S
             .collect(),
         other => return Err(format!("accessor {} has index type {other:?}", acc.index())),
     })
+}
+
+#[cfg(test)]
+mod accessor_test {
+    use super::*;
+
+    /// Three VEC3 floats interleaved 16 bytes apart (a padding float after each), and the same
+    /// three packed: both read as the nine floats, each in its place.
+    #[test]
+    fn strided_and_packed_views_read_alike() {
+        let values: Vec<f32> = (0..9).map(|i| i as f32 * 1.5 - 2.0).collect();
+        let mut interleaved = Vec::new();
+        for v in values.chunks(3) {
+            for x in v.iter().chain([&99.0]) {
+                interleaved.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        let packed: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let buffer = [interleaved.clone(), packed.clone()].concat();
+        let json = serde_json::json!({
+            "asset": {"version": "2.0"},
+            "buffers": [{"byteLength": buffer.len()}],
+            "bufferViews": [
+                {"buffer": 0, "byteOffset": 0, "byteLength": interleaved.len(), "byteStride": 16},
+                {"buffer": 0, "byteOffset": interleaved.len(), "byteLength": packed.len()}
+            ],
+            "accessors": [
+                {"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3"},
+                {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3"}
+            ]
+        });
+        let doc = gltf::Gltf::from_slice(&serde_json::to_vec(&json).unwrap()).unwrap();
+        let buffers = [buffer];
+        for acc in doc.accessors() {
+            assert_eq!(
+                read_raw(&acc, &buffers).unwrap(),
+                packed,
+                "accessor {}",
+                acc.index()
+            );
+            assert_eq!(read_f32(&acc, &buffers).unwrap(), (values.clone(), 3));
+        }
+    }
 }
