@@ -117,14 +117,43 @@ fn radical_inverse2(mut i: u32) -> f32 {
 
 /// Sub-texel position `i` of `n` in [0,1)², stratified; the texel centre when n = 1.
 pub fn subsample(i: u32, n: u32, seed: u32) -> Vec2 {
-    if n <= 1 {
-        return Vec2::splat(0.5);
+    Subsamples::of(n, seed).at(i)
+}
+
+/// A texel's `n` sub-texel positions ([`subsample`]), its random shift hashed once for all of
+/// them rather than once per sample.
+struct Subsamples {
+    n: u32,
+    shift: Vec2,
+}
+
+impl Subsamples {
+    fn of(n: u32, seed: u32) -> Self {
+        let shift = if n <= 1 {
+            Vec2::ZERO
+        } else {
+            Vec2::new(
+                hash_to_unit(pcg_hash(seed)),
+                hash_to_unit(pcg_hash(seed ^ 0x68E3_1DA4)),
+            )
+        };
+        Subsamples { n, shift }
     }
-    let r1 = hash_to_unit(pcg_hash(seed));
-    let r2 = hash_to_unit(pcg_hash(seed ^ 0x68E3_1DA4));
-    let u = ((i as f32 + 0.5) / n as f32 + r1).fract();
-    let v = (radical_inverse2(i) + r2).fract();
-    Vec2::new(u, v)
+
+    fn at(&self, i: u32) -> Vec2 {
+        if self.n <= 1 {
+            return Vec2::splat(0.5);
+        }
+        let u = fract((i as f32 + 0.5) / self.n as f32 + self.shift.x);
+        let v = fract(radical_inverse2(i) + self.shift.y);
+        Vec2::new(u, v)
+    }
+}
+
+/// `x.fract()` for 0 ≤ x < 2²⁴ (here below 2): `f32::fract` is a libm call (`truncf`) on the
+/// baseline x86-64 target, and truncation of a non-negative float is the conversion's.
+fn fract(x: f32) -> f32 {
+    x - (x as u32 as f32)
 }
 
 fn cross2(a: Vec2, b: Vec2) -> f32 {
@@ -356,8 +385,9 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                     }
                 };
                 let mut placed = false;
+                let subsamples = Subsamples::of(samples_per_texel, seed);
                 for i in 0..spt as u32 {
-                    let q = Vec2::new(x as f32, y as f32) + subsample(i, samples_per_texel, seed);
+                    let q = Vec2::new(x as f32, y as f32) + subsamples.at(i);
                     for &(_, ti) in cands {
                         let t = &tris[ti as usize];
                         if let Some(b) = barycentric(&t.uv, q)
@@ -734,6 +764,17 @@ mod raster_test {
         for x in xs {
             assert_eq!(floor_index(x), x.floor().max(0.0) as u32, "{x}");
             assert_eq!(ceil_index(x), x.ceil() as u32, "{x}");
+        }
+    }
+
+    #[test]
+    fn fract_is_the_float_fraction_below_two() {
+        let mut r = crate::lights::unit_stream(13);
+        let mut xs: Vec<f32> = (0..2000).map(|_| r() * 2.0).collect();
+        xs.extend([0.0, 0.5, 1.0, 1.5, f32::EPSILON, 1.0 - f32::EPSILON / 2.0]);
+        xs.extend([1.0f32, 2.0].map(|x| f32::from_bits(x.to_bits() - 1)));
+        for x in xs {
+            assert_eq!(fract(x).to_bits(), x.fract().to_bits(), "{x}");
         }
     }
 
