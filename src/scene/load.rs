@@ -12,6 +12,7 @@ use crate::lights::{Falloff, Light, LightKind};
 use anyhow::{Context, Result, anyhow, bail};
 use glam::{DMat4, DVec3, Mat3, Vec2, Vec3};
 use gltf::json::validation::Validate;
+use rayon::prelude::*;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
@@ -168,41 +169,48 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
     // Work relative to the centre of the geometry, computed in f64: a level placed 100 km from
     // its file's origin keeps the precision it has at the origin (f32 spacing at 1e5 m is 8 mm),
     // and bakes bit-identically to the same level at the origin.
-    let (mut wlo, mut whi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
     // Over the vertices triangles use: an unused vertex at 1e38 must not move the origin.
-    for (inst, world) in instances.iter().zip(&ctx.world_positions) {
-        for t in &inst.triangles {
-            for &k in t {
-                if let Some(p) = world.get(k as usize) {
-                    wlo = wlo.min(*p);
-                    whi = whi.max(*p);
-                }
-            }
-        }
-    }
+    // (Minima and maxima are exact, so the parallel split does not change them.)
+    let none = || (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    let (wlo, whi) = (instances.iter().zip(&ctx.world_positions))
+        .map(|(inst, world)| {
+            (inst.triangles.par_iter())
+                .fold(none, |(mut lo, mut hi), t| {
+                    for p in t.iter().filter_map(|&k| world.get(k as usize)) {
+                        (lo, hi) = (lo.min(*p), hi.max(*p));
+                    }
+                    (lo, hi)
+                })
+                .reduce(none, |(l0, h0), (l1, h1)| (l0.min(l1), h0.max(h1)))
+        })
+        .fold(none(), |(l0, h0), (l1, h1)| (l0.min(l1), h0.max(h1)));
     let origin = if wlo.is_finite() && whi.is_finite() {
         (wlo + whi) * 0.5
     } else {
         DVec3::ZERO
     };
     for (inst, world) in instances.iter_mut().zip(&ctx.world_positions) {
-        inst.positions = world.iter().map(|p| (*p - origin).as_vec3()).collect();
+        inst.positions = world.par_iter().map(|p| (*p - origin).as_vec3()).collect();
     }
     for (l, p) in lights.iter_mut().zip(&ctx.light_positions) {
         l.position = (*p - origin).as_vec3();
     }
 
     // Bounds over everything, then drop triangles below f32 resolution at this scale.
-    let mut lo = Vec3::splat(f32::INFINITY);
-    let mut hi = Vec3::splat(f32::NEG_INFINITY);
-    for inst in &instances {
-        for t in &inst.triangles {
-            for &i in t {
-                lo = lo.min(inst.positions[i as usize]);
-                hi = hi.max(inst.positions[i as usize]);
-            }
-        }
-    }
+    let none = || (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+    let (mut lo, mut hi) = (instances.iter())
+        .map(|inst| {
+            (inst.triangles.par_iter())
+                .fold(none, |(mut lo, mut hi), t| {
+                    for &i in t {
+                        let p = inst.positions[i as usize];
+                        (lo, hi) = (lo.min(p), hi.max(p));
+                    }
+                    (lo, hi)
+                })
+                .reduce(none, |(l0, h0), (l1, h1)| (l0.min(l1), h0.max(h1)))
+        })
+        .fold(none(), |(l0, h0), (l1, h1)| (l0.min(l1), h0.max(h1)));
     if !lo.is_finite() {
         lo = Vec3::ZERO;
         hi = Vec3::ZERO;
@@ -550,7 +558,7 @@ impl Walk<'_> {
             }
         }
         let world_positions: Vec<DVec3> = p
-            .chunks_exact(3)
+            .par_chunks_exact(3)
             .map(|c| world.transform_point3(DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)))
             .collect();
         // Rebased onto the scene's origin once every instance is known (see `load_bytes`).
@@ -568,7 +576,7 @@ impl Walk<'_> {
                     );
                 }
                 // Non-finite or zero normals are repaired later (fix_normals), not rejected.
-                n.chunks_exact(3)
+                n.par_chunks_exact(3)
                     .map(|c| normal_m * Vec3::new(c[0], c[1], c[2]))
                     .collect()
             }
@@ -669,6 +677,17 @@ pub fn is_degenerate(a: Vec3, b: Vec3, c: Vec3, diag: f32) -> bool {
 /// around each vertex), and repair of zero, non-finite or non-unit normals.
 fn fix_normals(inst: &mut MeshInstance, warnings: &mut Vec<String>) {
     let n = inst.positions.len();
+    let unusable = |v: Vec3| {
+        let len = v.length();
+        !len.is_finite() || len < 1e-12
+    };
+    if !inst.normals.is_empty() && !inst.normals.iter().any(|&v| unusable(v)) {
+        // Every normal usable (nearly every asset): no face averages needed.
+        for v in &mut inst.normals {
+            *v /= v.length();
+        }
+        return;
+    }
     let mut gouraud = vec![Vec3::ZERO; n];
     for t in &inst.triangles {
         let [a, b, c] = t.map(|i| inst.positions[i as usize]);
