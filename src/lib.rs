@@ -10,6 +10,7 @@ pub mod config;
 pub mod inspect;
 pub mod lights;
 pub mod output;
+pub mod parallel;
 pub mod pipeline;
 pub mod plan;
 pub mod post;

@@ -66,17 +66,15 @@ pub fn occluder_triangles(scene: &Scene) -> Vec<[Vec3; 3]> {
 
 /// The triangles of the instances `keep` accepts, in world space (instance, then triangle order).
 pub fn triangles(scene: &Scene, keep: impl Fn(&MeshInstance) -> bool + Sync) -> Vec<[Vec3; 3]> {
-    scene
-        .instances
-        .par_iter()
-        .filter(|i| keep(i))
-        // Parallel within an instance too: a level may be one primitive of a million triangles.
-        .flat_map(|i| {
-            i.triangles
-                .par_iter()
-                .map(move |t| t.map(|k| i.positions[k as usize]))
-        })
-        .collect()
+    let kept: Vec<&MeshInstance> = scene.instances.iter().filter(|i| keep(i)).collect();
+    let mut out = Vec::with_capacity(kept.iter().map(|i| i.triangles.len()).sum());
+    // Parallel within an instance: a level may be one primitive of a million triangles.
+    for i in kept {
+        crate::parallel::extend_mapped(&mut out, &i.triangles, |_, t| {
+            t.map(|k| i.positions[k as usize])
+        });
+    }
+    out
 }
 
 /// An obvhs BVH over boxes, asked which boxes meet a query box: per-light "occluders in range"

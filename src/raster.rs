@@ -9,6 +9,7 @@
 //! texel a chart touches has light and no sample lies outside its triangle.
 
 use crate::lights::{hash_to_unit, pcg_hash};
+use crate::parallel::split_lengths;
 use crate::scene::Scene;
 use crate::unwrap::Atlas;
 use bytemuck::{Pod, Zeroable};
@@ -312,7 +313,7 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     let mut tris: Vec<UvTri> =
         Vec::with_capacity(atlas.instances.iter().map(|iu| iu.triangles.len()).sum());
     for (ai, iu) in atlas.instances.iter().enumerate() {
-        let uv_tri = |(k, t): (usize, &[u32; 3])| {
+        crate::parallel::extend_mapped(&mut tris, &iu.triangles, |k, t| {
             let v = t.map(|k| &iu.vertices[k as usize]);
             UvTri {
                 uv: v.map(|v| v.uv),
@@ -320,12 +321,7 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
                 atlas_instance: ai as u32,
                 tri: k as u32,
             }
-        };
-        if iu.triangles.len() < 4096 {
-            tris.extend(iu.triangles.iter().enumerate().map(uv_tri));
-        } else {
-            tris.par_extend(iu.triangles.par_iter().enumerate().map(uv_tri));
-        }
+        });
     }
     let pairs = texel_pairs(&tris, size);
 
@@ -486,15 +482,12 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
     let mut members = vec![0u32; start[bands] as usize];
     {
         // Band by band, chunk by chunk: chunk c's slice of every band.
+        let chunks = counts.len();
+        let lengths = (0..bands).flat_map(|b| counts.iter().map(move |c| c[b] as usize));
         let mut shares: Vec<Vec<&mut [u32]>> =
-            counts.iter().map(|_| Vec::with_capacity(bands)).collect();
-        let mut rest = &mut members[..];
-        for b in 0..bands {
-            for (count, share) in counts.iter().zip(shares.iter_mut()) {
-                let (part, tail) = rest.split_at_mut(count[b] as usize);
-                share.push(part);
-                rest = tail;
-            }
+            (0..chunks).map(|_| Vec::with_capacity(bands)).collect();
+        for (k, part) in split_lengths(&mut members, lengths).into_iter().enumerate() {
+            shares[k % chunks].push(part);
         }
         shares
             .into_par_iter()
@@ -528,13 +521,7 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         .collect();
     // ...then counting-sorted straight into its place in the whole list (sizes now known).
     let mut out = vec![(0u64, 0u32); local.iter().map(Vec::len).sum()];
-    let mut parts = Vec::with_capacity(bands);
-    let mut rest = &mut out[..];
-    for l in &local {
-        let (part, tail) = rest.split_at_mut(l.len());
-        parts.push(part);
-        rest = tail;
-    }
+    let parts = split_lengths(&mut out, local.iter().map(Vec::len));
     (parts.into_par_iter().zip(&local).enumerate()).for_each_init(
         || vec![0u32; band_texels + 1],
         |count, (b, (part, local))| {

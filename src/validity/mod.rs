@@ -635,14 +635,8 @@ pub fn invalid(
     // Each run of texels writes its samples' flags straight into its slice of the answer (the
     // texels' samples follow one another), not into a list joined afterwards.
     let mut bad = vec![false; samples.samples.len()];
-    let mut slices = Vec::with_capacity(samples.texels.len().div_ceil(RUN));
-    let mut rest = &mut bad[..];
-    for run in samples.texels.chunks(RUN) {
-        let n = run.iter().map(|t| t.count as usize).sum();
-        let (slice, tail) = rest.split_at_mut(n);
-        slices.push(slice);
-        rest = tail;
-    }
+    let runs = (samples.texels.chunks(RUN)).map(|run| run.iter().map(|t| t.count as usize).sum());
+    let slices = crate::parallel::split_lengths(&mut bad, runs);
     (samples.texels.par_chunks(RUN))
         .zip(slices)
         .for_each(|(run, out)| {
