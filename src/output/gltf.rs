@@ -9,7 +9,7 @@
 //! All binary data goes into one buffer: `STEM.bin`, or the BIN chunk of `STEM.glb`.
 
 use crate::scene::Scene;
-use crate::scene::accessor::read_raw;
+use crate::scene::accessor::{component_size, read_raw};
 use crate::unwrap::Atlas;
 use anyhow::{Result, anyhow};
 use gltf::accessor::DataType;
@@ -65,7 +65,7 @@ impl Bin {
     }
 }
 
-/// Component `c` (of `size` bytes) as f64.
+/// Component `c` (of [`component_size`] bytes) as f64.
 fn component_value(c: &[u8], t: DataType) -> f64 {
     match t {
         DataType::I8 => c[0] as i8 as f64,
@@ -78,11 +78,7 @@ fn component_value(c: &[u8], t: DataType) -> f64 {
 }
 
 fn min_max(raw: &[u8], t: DataType, dims: usize) -> (Value, Value) {
-    let size = match t {
-        DataType::I8 | DataType::U8 => 1,
-        DataType::I16 | DataType::U16 => 2,
-        DataType::U32 | DataType::F32 => 4,
-    };
+    let size = component_size(t);
     let mut lo = vec![f64::INFINITY; dims];
     let mut hi = vec![f64::NEG_INFINITY; dims];
     for (i, c) in raw.chunks_exact(size).enumerate() {

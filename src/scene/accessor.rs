@@ -4,7 +4,8 @@
 
 use gltf::accessor::{DataType, Dimensions};
 
-fn component_size(t: DataType) -> usize {
+/// Bytes of one component of type `t`.
+pub fn component_size(t: DataType) -> usize {
     match t {
         DataType::I8 | DataType::U8 => 1,
         DataType::I16 | DataType::U16 => 2,
