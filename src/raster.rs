@@ -513,7 +513,7 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
             let mut local = Vec::new();
             for &ti in &members[start[b] as usize..start[b + 1] as usize] {
                 covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
-                    local.push(((y - y0) * size + x, ti))
+                    local.push((((y - y0) << 20) | x, ti))
                 });
             }
             local
@@ -526,16 +526,21 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         || vec![0u32; band_texels + 1],
         |count, (b, (part, local))| {
             let (page, y0) = band_of(b);
+            // A pair's texel is (row in the band) << 20 | column: its key is the band's first
+            // key plus that, and its place in the band a multiply (not a division per pair).
+            let (base, at) = (key(page, 0, y0), |p: u32| {
+                ((p >> 20) * size + (p & 0xFFFFF)) as usize
+            });
             count.fill(0);
-            for &(k, _) in local {
-                count[k as usize + 1] += 1;
+            for &(p, _) in local {
+                count[at(p) + 1] += 1;
             }
             for k in 0..band_texels {
                 count[k + 1] += count[k];
             }
-            for &(k, ti) in local {
-                let slot = &mut count[k as usize];
-                part[*slot as usize] = (key(page, k % size, y0 + k / size), ti);
+            for &(p, ti) in local {
+                let slot = &mut count[at(p)];
+                part[*slot as usize] = (base + u64::from(p), ti);
                 *slot += 1;
             }
         },

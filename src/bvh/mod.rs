@@ -61,13 +61,18 @@ pub fn cpu_layout(rays: f64, triangles: usize) -> Layout {
 
 /// Rays per triangle below which a bake builds its BVH with the fastest preset, whatever its
 /// quality preset says (a BVH quality named with `--bvh` or in `lumel.toml` is kept): the tree's
-/// quality only changes how fast rays find their answer, never the answer, and with few rays
-/// per triangle the build is most of the BVH's cost. Measured (`bench_scaling --only triangles
-/// --bvh fastest|medium`, three interleaved runs): the room subdivided to 622k triangles, ≈ 2.3
-/// rays per triangle, bakes in 0.44 s with the fastest build against 0.52 s with the medium
-/// (BVH 0.22 against 0.30 s; validity and shading no slower); at 9.7k triangles (≈ 140 rays per
-/// triangle) the medium tree's shading is faster (0.020–0.027 s against 0.027–0.041 s).
-pub const QUICK_BUILD_RAYS_PER_TRIANGLE: f64 = 4.0;
+/// quality changes how fast rays find their answer and, like the layout, which of two triangles
+/// at exactly one distance a probe meets first (a few samples on the room's wall joins: 5 of
+/// 678k at 155k triangles and 4 spp), and with few rays per triangle the build is most of the
+/// BVH's cost. `rays` is [`crate::pipeline`]'s estimate
+/// (every sample's validity probes and a ray per light: about four times what the room below
+/// traces). Measured (`bench_scaling --only triangles --bvh fastest|medium`, the layout held
+/// fixed, three interleaved runs, medians; mimalloc): on the 8-wide layout the medium build
+/// costs ≈ 0.1–0.2 µs more per triangle (155k triangles: 0.061 against 0.029 s) and saves
+/// ≈ 1.4 ns per estimated ray (9.7k triangles, 140 rays per triangle: shading 0.016 against
+/// 0.018 s), so it pays from ≈ 70–140 rays per triangle. Whole bakes: 39k triangles (36 rays
+/// per triangle) 0.062 s fastest against 0.073 s medium, 155k (9) 0.105 against 0.141 s.
+pub const QUICK_BUILD_RAYS_PER_TRIANGLE: f64 = 64.0;
 
 /// The build preset for a bake that traces about `rays` rays through `triangles` triangles
 /// and asks for `preset` without naming it.
@@ -1357,8 +1362,16 @@ mod bvh_test {
     #[test]
     fn a_bake_with_few_rays_per_triangle_builds_fast() {
         let m = BuildQuality::Medium;
-        assert_eq!(build_quality(3.9 * 1000.0, 1000, m), BuildQuality::Fastest);
-        assert_eq!(build_quality(4.0 * 1000.0, 1000, m), m);
+        let q = QUICK_BUILD_RAYS_PER_TRIANGLE;
+        assert_eq!(
+            build_quality((q - 0.1) * 1000.0, 1000, m),
+            BuildQuality::Fastest
+        );
+        assert_eq!(build_quality(q * 1000.0, 1000, m), m);
+        // The room at 16 texels per metre (≈ 1.4 M estimated rays): 155k triangles build
+        // fast, 9.7k at the preset's quality.
+        assert_eq!(build_quality(1.4e6, 155_520, m), BuildQuality::Fastest);
+        assert_eq!(build_quality(1.4e6, 9_720, m), m);
         assert_eq!(
             build_quality(0.0, 0, BuildQuality::Slow),
             BuildQuality::Slow

@@ -614,19 +614,27 @@ pub fn invalid(
             .all(|w| w[0].first + w[0].count == w[1].first),
         "a texel's samples follow the previous texel's"
     );
-    let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
+    // Groups only where neighbourhoods may be gathered: without BVH entries and with no
+    // triangle of MIN_SAMPLES samples (so no tile of one either) `Neighbourhoods::gather`
+    // would gather none, and on a finely tessellated level the groups' per-triangle passes
+    // were most of validity's time.
+    let near = (all.has_entries() || any_reaches(&triangles, MIN_SAMPLES)).then(|| {
+        let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
+        let near = Neighbourhoods::gather(
+            &samples.samples,
+            &samples.texels,
+            &groups,
+            all,
+            texel_size,
+            scene_scale,
+        );
+        near.map(|n| (n, groups))
+    });
     drop(triangles);
-    let near = Neighbourhoods::gather(
-        &samples.samples,
-        &samples.texels,
-        &groups,
-        all,
-        texel_size,
-        scene_scale,
-    );
+    let near = near.flatten();
     let near_of = |k: usize| {
         near.as_ref()
-            .map_or(Local::default(), |n| n.of(groups.of[k]))
+            .map_or(Local::default(), |(n, groups)| n.of(groups.of[k]))
     };
     // Each texel is screened from its first sample: if no probe meets anything within
     // SCREEN_TEXELS, no sample of the texel (all within a texel of it) can be within reach of
@@ -659,6 +667,19 @@ pub fn invalid(
             }
         });
     bad
+}
+
+/// Does some value occur at least `n` times (1 ≤ n ≤ 255) in `of`?
+fn any_reaches(of: &[u32], n: u32) -> bool {
+    let Some(&max) = of.iter().max() else {
+        return false;
+    };
+    let mut count = vec![0u8; max as usize + 1];
+    of.iter().any(|&t| {
+        let c = &mut count[t as usize];
+        *c += 1;
+        u32::from(*c) >= n
+    })
 }
 
 /// Drop the samples `bad` flags and the texels left without one, closing up in order (each
@@ -1210,5 +1231,20 @@ mod validity_test {
         // And heavy groups on the binary layout still get their neighbourhoods.
         let one = Groups::per_triangle(&vec![0; samples.len()]);
         assert!(Neighbourhoods::gather(&samples, &runs, &one, &binary, 0.05, 3.0).is_some());
+        // `invalid` skips the groups on the same test gather's shortcut makes.
+        let per_sample: Vec<u32> = (0..samples.len() as u32).collect();
+        assert!(!any_reaches(&per_sample, MIN_SAMPLES));
+        assert!(any_reaches(&vec![0; samples.len()], MIN_SAMPLES));
+    }
+
+    #[test]
+    fn any_reaches_counts_each_value() {
+        assert!(!any_reaches(&[], 1));
+        assert!(any_reaches(&[7], 1));
+        assert!(any_reaches(&[3, 1, 3, 0, 3], 3));
+        assert!(!any_reaches(&[3, 1, 3, 0, 1], 3));
+        // Counts far past n do not wrap.
+        assert!(any_reaches(&vec![2; 1000], 255));
+        assert!(!any_reaches(&(0..1000).collect::<Vec<u32>>(), 2));
     }
 }
