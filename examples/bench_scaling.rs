@@ -16,6 +16,7 @@
 //! ```text
 //! cargo run --release --example bench_scaling [-- --density 16] [--quick]
 //!     [--only texels|lights|samples|triangles] [--bvh fastest|fast|medium|slow] [--keep]
+//!     [--repeat N]
 //! ```
 //!
 //! `--keep` leaves the generated levels (the subdivided rooms, the light rigs) in the folder it
@@ -284,13 +285,19 @@ fn main() -> Result<()> {
         .map(|q| serde_json::from_value(json!(q)))
         .transpose()?;
     BVH.set(bvh).ok();
-    let repeat = if quick { 1 } else { 3 };
+    // `--repeat N`: best of N bakes per step (default 3; 1 with `--quick`). The minimum of more
+    // bakes is less at the mercy of a noisy machine; every step takes the same N.
+    let repeat = match arg("--repeat") {
+        Some(n) => n.parse::<usize>()?.max(1),
+        None if quick => 1,
+        None => 3,
+    };
     let dir = std::env::temp_dir().join(format!("lumel-bench-scaling-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let room = lightless_room(&dir)?;
     let four = lights_file(&dir, 4)?;
     println!(
-        "lumel bench_scaling on {} threads",
+        "lumel bench_scaling on {} threads, best of {repeat} bakes per step",
         rayon::current_num_threads()
     );
     let mut summary = Vec::new();
