@@ -616,8 +616,8 @@ pub fn invalid(
     );
     // Groups only where neighbourhoods may be gathered: without BVH entries and with no
     // triangle of MIN_SAMPLES samples (so no tile of one either) `Neighbourhoods::gather`
-    // would gather none, and on a finely tessellated level the groups' per-triangle passes
-    // were most of validity's time.
+    // would gather none, and on a finely tessellated level the groups' passes over per-triangle
+    // arrays were a sixth of validity's time (622k triangles: 0.044–0.049 → 0.039–0.041 s).
     let near = (all.has_entries() || any_reaches(&triangles, MIN_SAMPLES)).then(|| {
         let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
         let near = Neighbourhoods::gather(
