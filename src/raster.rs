@@ -528,9 +528,8 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
             let (page, y0) = band_of(b);
             // A pair's texel is (row in the band) << 20 | column: its key is the band's first
             // key plus that, and its place in the band a multiply (not a division per pair).
-            let (base, at) = (key(page, 0, y0), |p: u32| {
-                ((p >> 20) * size + (p & 0xFFFFF)) as usize
-            });
+            let base = key(page, 0, y0);
+            let at = |p: u32| ((p >> 20) * size + (p & 0xFFFFF)) as usize;
             count.fill(0);
             for &(p, _) in local {
                 count[at(p) + 1] += 1;

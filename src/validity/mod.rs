@@ -614,24 +614,28 @@ pub fn invalid(
             .all(|w| w[0].first + w[0].count == w[1].first),
         "a texel's samples follow the previous texel's"
     );
-    // Groups only where neighbourhoods may be gathered: without BVH entries and with no
-    // triangle of MIN_SAMPLES samples (so no tile of one either) `Neighbourhoods::gather`
-    // would gather none, and on a finely tessellated level the groups' passes over per-triangle
-    // arrays were a sixth of validity's time (622k triangles: 0.044–0.049 → 0.039–0.041 s).
-    let near = (all.has_entries() || any_reaches(&triangles, MIN_SAMPLES)).then(|| {
-        let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
-        let near = Neighbourhoods::gather(
-            &samples.samples,
-            &samples.texels,
-            &groups,
-            all,
-            texel_size,
-            scene_scale,
-        );
-        near.map(|n| (n, groups))
-    });
+    // Groups only where neighbourhoods may be gathered: without box queries, or without BVH
+    // entries and with no triangle of MIN_SAMPLES samples (so no tile of one either),
+    // `Neighbourhoods::gather` would gather none, and on a finely tessellated level the groups'
+    // passes over per-triangle arrays were a sixth of validity's time (622k triangles:
+    // 0.044–0.049 → 0.039–0.041 s).
+    let may_gather =
+        all.has_box_queries() && (all.has_entries() || any_reaches(&triangles, MIN_SAMPLES));
+    let near = may_gather
+        .then(|| {
+            let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
+            let near = Neighbourhoods::gather(
+                &samples.samples,
+                &samples.texels,
+                &groups,
+                all,
+                texel_size,
+                scene_scale,
+            );
+            near.map(|n| (n, groups))
+        })
+        .flatten();
     drop(triangles);
-    let near = near.flatten();
     let near_of = |k: usize| {
         near.as_ref()
             .map_or(Local::default(), |(n, groups)| n.of(groups.of[k]))
