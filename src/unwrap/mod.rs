@@ -85,6 +85,7 @@ fn unwrap_grouped(
         });
     }
     xatlas_shim::silence();
+    xatlas_shim::use_mimalloc();
     // Big levels unwrap in groups of whole instances, one xatlas atlas per group on its own
     // thread; each group's pages follow the previous group's. Groups depend only on the level,
     // so the layout is the same on any number of threads. Small levels, and levels whose texels

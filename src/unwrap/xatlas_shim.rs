@@ -10,10 +10,21 @@
 
 #![allow(non_snake_case)]
 
+use std::ffi::c_void;
+
 unsafe extern "C" {
     #[cfg_attr(target_env = "msvc", link_name = "?SetPrint@xatlas@@YAXP6AHPEBDZZ_N@Z")]
     #[cfg_attr(not(target_env = "msvc"), link_name = "_ZN6xatlas8SetPrintEPFiPKczEb")]
     fn xatlas_set_print(print: Option<unsafe extern "C" fn(*const i8, ...) -> i32>, verbose: bool);
+    #[cfg_attr(
+        target_env = "msvc",
+        link_name = "?SetRealloc@xatlas@@YAXP6APEAXPEAX_K@Z@Z"
+    )]
+    #[cfg_attr(
+        not(target_env = "msvc"),
+        link_name = "_ZN6xatlas10SetReallocEPFPvS0_mE"
+    )]
+    fn xatlas_set_realloc(realloc: unsafe extern "C" fn(*mut c_void, usize) -> *mut c_void);
     fn lumel_xatlas_set_threads(threads: u32);
 }
 
@@ -21,6 +32,27 @@ unsafe extern "C" {
 /// output: turn it off.
 pub fn silence() {
     unsafe { xatlas_set_print(None, false) }
+}
+
+/// xatlas allocates through one `realloc`-like function (size 0 frees), by default the C
+/// library's. Under glibc its worker threads grow and trim malloc arenas with `mprotect` and
+/// fault the pages in afresh: a third of a cold zdm2 bake's CPU time was the kernel's, most of
+/// it there. The baker's own allocator, mimalloc, keeps freed memory per thread for reuse.
+pub fn use_mimalloc() {
+    unsafe { xatlas_set_realloc(mi_realloc_or_free) }
+}
+
+/// `realloc` semantics as xatlas uses them: size 0 frees and returns null (mimalloc's own
+/// `mi_realloc(p, 0)` would hand back a minimal block, which xatlas would never free).
+unsafe extern "C" fn mi_realloc_or_free(ptr: *mut c_void, size: usize) -> *mut c_void {
+    unsafe {
+        if size == 0 {
+            libmimalloc_sys::mi_free(ptr);
+            std::ptr::null_mut()
+        } else {
+            libmimalloc_sys::mi_realloc(ptr, size)
+        }
+    }
 }
 
 /// How many threads xatlas runs its independent jobs on (each chart group's charts, then their
