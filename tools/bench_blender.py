@@ -4,13 +4,15 @@
 For each level (scenes/room.gltf; zdm2 with its light rig, ambient left out since Cycles'
 DIRECT pass has none): picks the texel density that gives about 0.6·SIZE² texels, bakes a reference
 with lumel (`--quality reference`: 64 samples per texel, exact point lights), bakes with lumel at
-1, 4 and 16 samples per texel (cold: a fresh output folder, everything computed; warm: a re-bake
-of the unchanged level into the same folder, as after a lights edit — the unwrap from its cache,
-the layout given as it is to Blender, and texel validity from its cache), and bakes with Blender 3.4 Cycles into the same TEXCOORD_1 layout
+1, 4 and 16 samples per texel (cold: a fresh output folder, everything computed; layout: the
+unwrap from its cache — the layout given, as it is to Blender — and everything else computed,
+the same work Blender does; warm: a re-bake of the unchanged level into the same folder, as after
+a lights edit — the unwrap and texel validity from their caches), and bakes with Blender 3.4
+Cycles into the same TEXCOORD_1 layout
 (tools/blender_bake.py) at SAMPLES samples (rounded up to a multiple of the light count: Cycles
 samples one light per sample). Error is the RMSE against the reference over the texels both
 cover, relative to the reference's mean. Times are whole processes (wall clock), measured in
-this one run: each lumel setting (cold and warm) and Blender run REPEAT times, interleaved
+this one run: each lumel setting (cold, layout and warm) and Blender run REPEAT times, interleaved
 round by round, and the median is reported; Blender's bake call is printed too.
 
     apt-get install blender python3-numpy; pip install OpenEXR numpy
@@ -208,18 +210,26 @@ def bench_scene(name, scene, lights_file, size, samples, work, repeat):
     # Round by round: each lumel setting cold then warm, then Blender, so a slow spell of this
     # machine falls on every tool alike.
     settings = (1, 4, 16)
-    walls = {(s, k): [] for s in settings for k in ("cold", "warm")}
+    walls = {(s, k): [] for s in settings for k in ("cold", "layout", "warm")}
     bwalls, bbake = [], []
     for _ in range(repeat):
         for s in settings:
             out = os.path.join(work, f"{name}_lumel{s}")
             _, cold = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], True)
+            # The layout given and nothing else: validity's cache removed, the unwrap's kept.
+            validity = os.path.join(out, f"{stem}.validity.bin")
+            if os.path.exists(validity):
+                os.remove(validity)
+            rep_layout, layout = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], False)
+            if not rep_layout.get("unwrap_cached") or rep_layout.get("validity_cached"):
+                sys.exit(f"{name}: the layout-given bake did not reuse the unwrap alone")
             rep_warm, warm = lumel_bake(scene, extra, out, d, size, ["--samples", str(s)], False)
             if not rep_warm.get("unwrap_cached"):
                 sys.exit(f"{name}: the second bake did not reuse the unwrap cache")
             if not rep_warm.get("validity_cached"):
                 sys.exit(f"{name}: the second bake did not reuse the validity cache")
             walls[(s, "cold")].append(cold)
+            walls[(s, "layout")].append(layout)
             walls[(s, "warm")].append((warm, rep_warm))
         info, bwall = blender_run()
         bwalls.append(bwall)
@@ -229,6 +239,7 @@ def bench_scene(name, scene, lights_file, size, samples, work, repeat):
     for s in settings:
         out = os.path.join(work, f"{name}_lumel{s}")
         cold = statistics.median(walls[(s, "cold")])
+        layout = statistics.median(walls[(s, "layout")])
         warm = statistics.median(w for w, _ in walls[(s, "warm")])
         rep_warm = walls[(s, "warm")][-1][1]
         img = read_pages(out, stem)
@@ -236,7 +247,7 @@ def bench_scene(name, scene, lights_file, size, samples, work, repeat):
         if open(os.path.join(out, unwrap), "rb").read() != open(os.path.join(ref_dir, unwrap), "rb").read():
             sys.exit(f"{name}: lumel's layout at {s} samples differs from the reference's")
         row = {"tool": "lumel", "setting": f"{s} samples/texel", "wall_s": warm,
-               "wall_cold_s": cold, "bake_s": rep_warm["timings_s"].get("bake"),
+               "wall_cold_s": cold, "wall_layout_s": layout, "bake_s": rep_warm["timings_s"].get("bake"),
                "rel_rmse": rel_rmse(img, ref, covered & (img[..., 3] > 0)), "samples": s,
                "timings_s": rep_warm["timings_s"]}
         lumel_rows.append(row)
@@ -259,8 +270,10 @@ def bench_scene(name, scene, lights_file, size, samples, work, repeat):
         "texels": int(covered.sum()), "lights": len(lights), "repeat": repeat, "rows": rows,
         "speedup_at_equal_or_lower_error": best and {
             "lumel": best["setting"], "warm": blender["wall_s"] / best["wall_s"],
+            "layout": blender["wall_s"] / best["wall_layout_s"],
             "cold": blender["wall_s"] / best["wall_cold_s"]},
         "speedup_at_16_samples": {"warm": blender["wall_s"] / same["wall_s"],
+                                  "layout": blender["wall_s"] / same["wall_layout_s"],
                                   "cold": blender["wall_s"] / same["wall_cold_s"]},
     }
 
@@ -300,17 +313,18 @@ def main():
         for row in r["rows"]:
             wall = f"{row['wall_s']:.2f}"
             if "wall_cold_s" in row:
-                wall += f" (cold {row['wall_cold_s']:.2f})"
+                wall += f" (layout given {row['wall_layout_s']:.2f}, cold {row['wall_cold_s']:.2f})"
             print(f"| {row['tool']} | {row['setting']} | {wall} | {row['bake_s']:.2f} "
                   f"| {row['rel_rmse']:.2e} |")
         s = r["speedup_at_equal_or_lower_error"]
         if s:
             print(f"Blender / lumel wall time at equal or lower error ({s['lumel']}): "
-                  f"{s['warm']:.1f}x warm, {s['cold']:.1f}x cold")
+                  f"{s['warm']:.1f}x warm, {s['layout']:.1f}x layout given, {s['cold']:.1f}x cold")
         else:
             print("no lumel setting reached Blender's error")
         s = r["speedup_at_16_samples"]
-        print(f"Blender / lumel at 16 samples per texel: {s['warm']:.1f}x warm, {s['cold']:.1f}x cold")
+        print(f"Blender / lumel at 16 samples per texel: {s['warm']:.1f}x warm, "
+              f"{s['layout']:.1f}x layout given, {s['cold']:.1f}x cold")
 
 
 if __name__ == "__main__":
