@@ -207,8 +207,8 @@ def bench_scene(name, scene, lights_file, size, samples, work, repeat):
             sys.exit(f"bench_blender: Blender's bake of {level} failed:\n{stdout[-3000:]}")
         return json.loads(line[len("LUMEL_BENCH "):]), wall
 
-    # Round by round: each lumel setting cold then warm, then Blender, so a slow spell of this
-    # machine falls on every tool alike.
+    # Round by round: each lumel setting cold, layout given, then warm, then Blender, so a slow
+    # spell of this machine falls on every tool alike.
     settings = (1, 4, 16)
     walls = {(s, k): [] for s in settings for k in ("cold", "layout", "warm")}
     bwalls, bbake = [], []

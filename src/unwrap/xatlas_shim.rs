@@ -35,11 +35,14 @@ pub fn silence() {
 }
 
 /// xatlas allocates through one `realloc`-like function (size 0 frees), by default the C
-/// library's. Under glibc its worker threads grow and trim malloc arenas with `mprotect` and
-/// fault the pages in afresh: a third of a cold zdm2 bake's CPU time was the kernel's, most of
-/// it there. The baker's own allocator, mimalloc, keeps freed memory per thread for reuse.
+/// library's, whose chart threads grew and trimmed their malloc arenas (`mprotect`) and faulted
+/// the pages in afresh; with mimalloc, which keeps freed memory per thread for reuse, zdm2's
+/// cold bake spent 1.21 → 0.96 s in the kernel (medians of six runs, session 16, before xatlas's
+/// hash tables were sized to each mesh). Set once, before any atlas exists, so no block is freed by an allocator
+/// other than its own.
 pub fn use_mimalloc() {
-    unsafe { xatlas_set_realloc(mi_realloc_or_free) }
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| unsafe { xatlas_set_realloc(mi_realloc_or_free) })
 }
 
 /// `realloc` semantics as xatlas uses them: size 0 frees and returns null (mimalloc's own
