@@ -505,7 +505,8 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
     }
     let band_texels = (BAND_ROWS * size) as usize;
     let band_of = |b: usize| ((b / per_page) as u32, (b % per_page) as u32 * BAND_ROWS);
-    // Each band's pairs as its triangles cover it (texel within the band, triangle)...
+    // Each band's pairs as its triangles cover it (the texel's key within the band, as if the
+    // band were page 0 from row 0 — below 2^32, BAND_ROWS rows — and the triangle)...
     let local: Vec<Vec<(u32, u32)>> = (0..bands)
         .into_par_iter()
         .map(|b| {
@@ -513,7 +514,7 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
             let mut local = Vec::new();
             for &ti in &members[start[b] as usize..start[b + 1] as usize] {
                 covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
-                    local.push((((y - y0) << 20) | x, ti))
+                    local.push((key(0, x, y - y0) as u32, ti))
                 });
             }
             local
@@ -526,10 +527,13 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         || vec![0u32; band_texels + 1],
         |count, (b, (part, local))| {
             let (page, y0) = band_of(b);
-            // A pair's texel is (row in the band) << 20 | column: its key is the band's first
-            // key plus that, and its place in the band a multiply (not a division per pair).
+            // A pair's key is the band's first key plus its key within the band, and its place
+            // in the band a multiply (not a division per pair).
             let base = key(page, 0, y0);
-            let at = |p: u32| ((p >> 20) * size + (p & 0xFFFFF)) as usize;
+            let at = |p: u32| {
+                let (_, x, row) = unkey(u64::from(p));
+                (row * size + x) as usize
+            };
             count.fill(0);
             for &(p, _) in local {
                 count[at(p) + 1] += 1;

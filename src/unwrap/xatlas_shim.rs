@@ -38,8 +38,8 @@ pub fn silence() {
 /// library's, whose chart threads grew and trimmed their malloc arenas (`mprotect`) and faulted
 /// the pages in afresh; with mimalloc, which keeps freed memory per thread for reuse, zdm2's
 /// cold bake spent 1.21 → 0.96 s in the kernel (medians of six runs, session 16, before xatlas's
-/// hash tables were sized to each mesh). Set once, before any atlas exists, so no block is freed by an allocator
-/// other than its own.
+/// hash tables were sized to each mesh). Set once, before any atlas exists, so no block is
+/// freed by an allocator other than its own.
 pub fn use_mimalloc() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| unsafe { xatlas_set_realloc(mi_realloc_or_free) })

@@ -442,13 +442,9 @@ impl Neighbourhoods {
         texel_size: f32,
         scene_scale: f32,
     ) -> Option<Self> {
-        if !all.has_box_queries() || groups.of.len() != samples.len() {
-            return None;
-        }
-        // Finely tessellated geometry with no BVH entries to make (a layout without them):
-        // every group would be "too small to gather, probe from the root" ([`Self::group`]),
-        // which is what no neighbourhoods at all say — without a pass over the samples.
-        if !all.has_entries() && groups.weight.iter().all(|&w| w < MIN_SAMPLES) {
+        // (A group's weight is its triangle's sample count.)
+        let heavy = || groups.weight.iter().any(|&w| w >= MIN_SAMPLES);
+        if groups.of.len() != samples.len() || !may_gather(all, heavy) {
             return None;
         }
         let faces = groups.weight.len();
@@ -614,14 +610,11 @@ pub fn invalid(
             .all(|w| w[0].first + w[0].count == w[1].first),
         "a texel's samples follow the previous texel's"
     );
-    // Groups only where neighbourhoods may be gathered: without box queries, or without BVH
-    // entries and with no triangle of MIN_SAMPLES samples (so no tile of one either),
-    // `Neighbourhoods::gather` would gather none, and on a finely tessellated level the groups'
-    // passes over per-triangle arrays were a sixth of validity's time (622k triangles:
-    // 0.044–0.049 → 0.039–0.041 s).
-    let may_gather =
-        all.has_box_queries() && (all.has_entries() || any_reaches(&triangles, MIN_SAMPLES));
-    let near = may_gather
+    // Groups only where neighbourhoods may be gathered ([`may_gather`], asked of the
+    // triangles before the groups are built): on a finely tessellated level the groups' passes
+    // over per-triangle arrays were a sixth of validity's time (622k triangles: 0.044–0.049 →
+    // 0.039–0.041 s).
+    let near = may_gather(all, || any_reaches(&triangles, MIN_SAMPLES))
         .then(|| {
             let groups = Groups::tiled(&samples.samples, &samples.texels, &triangles);
             let near = Neighbourhoods::gather(
@@ -671,6 +664,16 @@ pub fn invalid(
             }
         });
     bad
+}
+
+/// Can any neighbourhood be gathered? Only with box queries, and only with BVH entries to make
+/// or some triangle of at least [`MIN_SAMPLES`] samples (`heavy`, asked only without entries):
+/// otherwise every group would be "too small to gather, probe from the root"
+/// ([`Neighbourhoods::group`]), which is what no neighbourhoods at all say. The one rule for
+/// [`invalid`] (on the samples' triangles, before it builds groups) and for
+/// [`Neighbourhoods::gather`] (on the groups' weights).
+fn may_gather(all: &Occluders, heavy: impl FnOnce() -> bool) -> bool {
+    all.has_box_queries() && (all.has_entries() || heavy())
 }
 
 /// Does some value occur at least `n` times (1 ≤ n ≤ 255) in `of`?
