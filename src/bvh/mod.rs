@@ -149,13 +149,15 @@ pub struct Reach {
 /// triangle from behind: 2^-14, 2^10 times f32's ε (the rounding it must outweigh is a few ε).
 pub const FACING_MARGIN: f32 = 1.0 / 16384.0;
 
-/// Box queries (validity's neighbourhoods) run on a binary BVH: the tree itself for
-/// [`Layout::Binary`], the one an 8-wide tree or a CWBVH was collapsed from (kept) otherwise.
-struct BoxIndex {
-    kept: Option<Bvh2>,
-    /// For each of the binary BVH's primitive slots, the triangle's index in
+/// What answers box queries (validity's neighbourhoods): the 8-wide or binary tree itself, or
+/// for a CWBVH the binary BVH it was collapsed from (kept).
+enum BoxIndex {
+    /// The tree's own walk: the 8-wide tree's SIMD box tests, or a binary tree's, whose
+    /// primitive slots are the triangles' order.
+    Tree,
+    /// A CWBVH's binary BVH, and for each of its primitive slots the triangle's index in
     /// [`Occluders::tris`].
-    slot_to_tri: Vec<u32>,
+    Kept { bvh: Bvh2, slot_to_tri: Vec<u32> },
 }
 
 /// The power of two that brings `extent` near 2^16 while keeping `magnitude` (the largest
@@ -180,9 +182,9 @@ impl Occluders {
     }
 
     /// A CPU layout that also answers box queries
-    /// ([`triangles_in_box`](Self::triangles_in_box)): an 8-wide tree or CWBVH keeps the binary
-    /// BVH it is collapsed from (about 64 bytes per triangle more) until
-    /// [`drop_box_queries`](Self::drop_box_queries).
+    /// ([`triangles_in_box`](Self::triangles_in_box)): the 8-wide and binary trees walk
+    /// themselves; a CWBVH keeps the binary BVH it is collapsed from (about 64 bytes per
+    /// triangle more) until [`drop_box_queries`](Self::drop_box_queries).
     pub fn build_with_box_queries(
         tris: &[[Vec3; 3]],
         layout: Layout,
@@ -244,7 +246,6 @@ impl Occluders {
             params.max_prims_per_leaf = params.max_prims_per_leaf.min(4);
         }
         let mut kept = None;
-        let mut wide_slots = None;
         let (tree, order) = match layout {
             Layout::Wide => {
                 let b = ploc_bvh2(&input, params);
@@ -253,10 +254,6 @@ impl Occluders {
                     .iter()
                     .map(|&s| b.primitive_indices[s as usize])
                     .collect();
-                if box_queries {
-                    kept = Some(b);
-                    wide_slots = Some(slots);
-                }
                 (Tree::Wide(w), order)
             }
             Layout::CwBvh => {
@@ -305,27 +302,9 @@ impl Occluders {
                     .iter()
                     .map(|&i| tri_of[i as usize])
                     .collect();
-                Some(BoxIndex {
-                    kept: Some(bvh),
-                    slot_to_tri,
-                })
+                Some(BoxIndex::Kept { bvh, slot_to_tri })
             }
-            (Tree::Wide(_), Some(bvh)) => {
-                let slots = wide_slots.unwrap_or_default();
-                let mut slot_to_tri = vec![0u32; slots.len()];
-                for (k, &s) in slots.iter().enumerate() {
-                    slot_to_tri[s as usize] = k as u32;
-                }
-                Some(BoxIndex {
-                    kept: Some(bvh),
-                    slot_to_tri,
-                })
-            }
-            // The triangles are stored in the tree's own slot order.
-            (Tree::Binary(_), _) => Some(BoxIndex {
-                kept: None,
-                slot_to_tri: (0..order.len() as u32).collect(),
-            }),
+            (Tree::Wide(_) | Tree::Binary(_), _) => Some(BoxIndex::Tree),
             _ => None,
         };
         Occluders {
@@ -488,17 +467,26 @@ impl Occluders {
         let Some(index) = &self.boxes else {
             return false;
         };
-        let bvh = match (&index.kept, &self.tree) {
-            (Some(b), _) | (None, Tree::Binary(b)) => b,
+        let (lo, hi) = (lo * self.space, hi * self.space);
+        let (bvh, slot_to_tri) = match (index, &self.tree) {
+            (BoxIndex::Kept { bvh, slot_to_tri }, _) => (bvh, Some(slot_to_tri)),
+            (BoxIndex::Tree, Tree::Binary(b)) => (b, None),
+            (BoxIndex::Tree, Tree::Wide(w)) => {
+                let fits = w.triangles_in_box(lo.into(), hi.into(), limit, out);
+                if fits {
+                    out.sort_unstable();
+                }
+                return fits;
+            }
             _ => return false,
         };
-        let query = Aabb::new((lo * self.space).into(), (hi * self.space).into());
+        let query = Aabb::new(lo.into(), hi.into());
         let mut fits = true;
         bvh.aabb_traverse(query, |bvh, node| {
             let node = &bvh.nodes[node as usize];
-            let slots = node.first_index as usize..(node.first_index + node.prim_count) as usize;
+            let slots = node.first_index..node.first_index + node.prim_count;
             for slot in slots {
-                let tri = index.slot_to_tri[slot];
+                let tri = slot_to_tri.map_or(slot, |s| s[slot as usize]);
                 let t = &self.tris[tri as usize];
                 let (tlo, thi) = (t[0].min(t[1]).min(t[2]), t[0].max(t[1]).max(t[2]));
                 if tlo.cmple(query.max).all() && thi.cmpge(query.min).all() {
@@ -971,14 +959,32 @@ mod bvh_test {
 
     #[test]
     fn box_queries_find_every_triangle_whose_box_meets() {
+        // Each layout answers them its own way: the 8-wide tree's SIMD walk, the binary tree's,
+        // a CWBVH's kept binary BVH.
+        // A tree of one leaf, one of a few, and a deep one.
+        for layout in [Layout::Wide, Layout::Binary, Layout::CwBvh] {
+            for n in [1, 7, 2000] {
+                box_queries_in(layout, n);
+            }
+        }
+    }
+
+    fn box_queries_in(layout: Layout, n: usize) {
         let mut r = crate::lights::unit_stream(3);
-        let tris = soup(2000, 10.0, 0.4, &mut r);
-        let occ = Occluders::build_with_box_queries(&tris, Layout::Wide, BuildQuality::Medium);
+        let size = if n < 100 { 4.0 } else { 0.4 };
+        let tris = soup(n, 10.0, size, &mut r);
+        let occ = Occluders::build_with_box_queries(&tris, layout, BuildQuality::Medium);
         assert!(occ.has_box_queries());
         let mut out = Vec::new();
-        for _ in 0..300 {
+        // Boxes from thin slabs to a tenth of the soup, and one holding all of it.
+        for k in 0..301 {
             let lo = Vec3::new(r(), r(), r()) * 10.0;
             let hi = lo + Vec3::new(r(), r(), r()) * 1.5;
+            let (lo, hi) = if k == 300 {
+                (Vec3::splat(-1.0), Vec3::splat(12.0))
+            } else {
+                (lo, hi)
+            };
             // Brute force over the BVH-ordered triangles (world units).
             let mut want: Vec<u32> = (0..occ.tris.len() as u32)
                 .filter(|&i| {
@@ -989,8 +995,9 @@ mod bvh_test {
                 .collect();
             want.sort_unstable();
             assert!(occ.triangles_in_box(lo, hi, usize::MAX, &mut out));
-            assert_eq!(out, want);
-            if want.len() > 1 {
+            assert_eq!(out, want, "{layout:?}");
+            assert!(occ.triangles_in_box(lo, hi, want.len(), &mut out));
+            if !want.is_empty() {
                 assert!(!occ.triangles_in_box(lo, hi, want.len() - 1, &mut out));
             }
         }

@@ -57,6 +57,22 @@ impl Node {
     fn set_bound(&mut self, side: usize, axis: usize, lane: usize, v: f32) {
         self.b[lane / 4][side][axis][lane % 4] = v;
     }
+    /// The lanes whose box meets the box `[lo, hi]` (each axis's bound splatted), bit k for
+    /// lane k. An unused lane's box is +∞ and meets nothing.
+    #[inline(always)]
+    fn meets(&self, lo: &[Vec4; 3], hi: &[Vec4; 3]) -> u32 {
+        let mut m = 0xFF;
+        for axis in 0..3 {
+            for h in 0..2 {
+                m &= (self.b[h][0][axis].cmple(hi[axis]).bitmask()
+                    & self.b[h][1][axis].cmpge(lo[axis]).bitmask())
+                    << (4 * h)
+                    | 0xF << (4 - 4 * h);
+            }
+        }
+        m
+    }
+
     /// Lanes whose count is 0 (inner nodes), bit k for lane k: counts read as f32 bits, where 0
     /// is +0.0, 1..=4 are subnormals (not zero: nothing here flushes them) and NONE a NaN.
     #[inline(always)]
@@ -475,19 +491,7 @@ impl Wide {
             lo.to_array().map(Vec4::splat),
             hi.to_array().map(Vec4::splat),
         );
-        // The lanes of `n` whose box meets the query box (bit k for lane k).
-        let meets = |n: &Node| {
-            let mut m = 0xFF;
-            for axis in 0..3 {
-                for h in 0..2 {
-                    m &= (n.b[h][0][axis].cmple(hi4[axis]).bitmask()
-                        & n.b[h][1][axis].cmpge(lo4[axis]).bitmask())
-                        << (4 * h)
-                        | 0xF << (4 - 4 * h);
-                }
-            }
-            m
-        };
+        let meets = |n: &Node| n.meets(&lo4, &hi4);
         // The frontier: (node, lane) pairs, with each inner lane's area and its node's lanes
         // that meet the box (none: the lane goes when opened).
         #[derive(Clone, Copy, Default)]
@@ -568,6 +572,58 @@ impl Wide {
             e.count[lane] = src.count[l];
         }
         e
+    }
+
+    /// Every triangle whose own bounding box meets the box `[lo, hi]`, pushed onto `out`; false
+    /// as soon as more than `limit` do (`out` then holds some of them). Node boxes hold their
+    /// subtrees' triangles' boxes (widened, never narrowed), so no triangle is missed; a leaf
+    /// tests its triangles' boxes four lanes at once, with the comparisons a one-by-one test
+    /// makes. Each triangle is in one leaf, so none comes twice; the order is the walk's.
+    pub fn triangles_in_box(&self, lo: Vec3A, hi: Vec3A, limit: usize, out: &mut Vec<u32>) -> bool {
+        let (lo4, hi4) = (
+            lo.to_array().map(Vec4::splat),
+            hi.to_array().map(Vec4::splat),
+        );
+        let mut stack: Stack<u32> = Stack::new();
+        let mut at = 0u32;
+        loop {
+            let n = &self.nodes[at as usize];
+            let mask = n.meets(&lo4, &hi4);
+            let inner = n.inner_mask();
+            let mut lanes = mask;
+            let mut down = [0u32; W];
+            let mut downs = 0;
+            while lanes != 0 {
+                let lane = lanes.trailing_zeros() as usize;
+                lanes &= lanes - 1;
+                if inner & (1 << lane) != 0 {
+                    down[downs] = n.child[lane];
+                    downs += 1;
+                    continue;
+                }
+                let l = &self.leaves[n.child[lane] as usize];
+                let mut hit = 0xF >> (4 - l.count.min(4));
+                for axis in 0..3 {
+                    let v = [l.v[0][axis], l.v[1][axis], l.v[2][axis]];
+                    let (tlo, thi) = (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2]));
+                    hit &= tlo.cmple(hi4[axis]).bitmask() & thi.cmpge(lo4[axis]).bitmask();
+                }
+                while hit != 0 {
+                    out.push(l.first + hit.trailing_zeros());
+                    hit &= hit - 1;
+                }
+                if out.len() > limit {
+                    return false;
+                }
+            }
+            for &child in down[..downs].iter().rev() {
+                stack.push(child);
+            }
+            match stack.pop() {
+                Some(next) => at = next,
+                None => return true,
+            }
+        }
     }
 
     /// [`closest`](Self::closest) for a segment inside the box `entry` was made for, walked from
