@@ -232,6 +232,8 @@ fn unwrap_group(
         used_vertices.push(used);
         keep.push((pos, nrm, idx));
     }
+    // Before the meshes: adding one builds its chart groups as jobs on these threads.
+    xatlas_shim::set_threads(threads);
     let adding = std::time::Instant::now();
     for (pos, nrm, idx) in &keep {
         let decl = xatlas_rs::MeshDecl {
@@ -247,7 +249,8 @@ fn unwrap_group(
         };
         atlas.add_mesh(&decl);
     }
-    // xatlas prepares each mesh (welding, face groups) as it is added, one after another.
+    // xatlas prepares each mesh (welding, face groups: serial; its chart groups: on the threads)
+    // as it is added, one after another.
     log::debug!(
         "xatlas ({} instances): meshes added in {:.2} s",
         group.len(),
@@ -265,7 +268,6 @@ fn unwrap_group(
         attempts: PACK_ATTEMPTS,
         block_align: false,
     };
-    xatlas_shim::set_threads(threads);
     // Stage times at -vv: which of xatlas's stages a slow unwrap spends its time in. (xatlas-rs
     // reports every stage as ComputeCharts; they come in Generate's order.)
     let started = std::time::Instant::now();

@@ -58,9 +58,9 @@ unsafe extern "C" fn mi_realloc_or_free(ptr: *mut c_void, size: usize) -> *mut c
     }
 }
 
-/// How many threads xatlas runs its independent jobs on (each chart group's charts, then their
-/// parameterisation) in atlases generated on the calling thread from now on; results do not
-/// depend on it.
+/// How many threads xatlas runs its independent jobs on (building a mesh's chart groups as it is
+/// added, each group's charts, then their parameterisation) for calls on the calling thread
+/// from now on; results do not depend on it.
 pub fn set_threads(threads: usize) {
     unsafe { lumel_xatlas_set_threads(threads.clamp(1, u32::MAX as usize) as u32) }
 }
