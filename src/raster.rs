@@ -325,14 +325,12 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     }
     let pairs = texel_pairs(&tris, size);
 
-    // Runs of equal texel keys, one per covered texel: where each starts (found in parallel, in
-    // order), and the end of the last; texel g's pairs are `starts[g]..starts[g + 1]`.
-    let mut starts: Vec<usize> = (0..pairs.len())
-        .into_par_iter()
-        .filter(|&i| i == 0 || pairs[i].0 != pairs[i - 1].0)
-        .collect();
-    let covered = starts.len();
-    starts.push(pairs.len());
+    // Runs of equal texel keys, one per covered texel: where each starts, and the end of the
+    // last; texel g's pairs are `starts[g]..starts[g + 1]`. Counted per piece of the pairs, then
+    // written by each piece into its own slice, both in parallel (a filtered parallel collect
+    // took 12–19 ms on zdm2's 710k texels, a serial scan 5–7 ms).
+    let starts = run_starts(&pairs);
+    let covered = starts.len() - 1;
 
     // Texels in chunks of CHUNK, each written straight into its slot of the result: a texel has
     // at most `spt` samples (one where every sub-sample misses), so chunk c's samples fit in
@@ -441,6 +439,29 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         origins,
         triangles,
     }
+}
+
+/// Where each run of equal keys in `pairs` starts, in order, then `pairs.len()`.
+fn run_starts(pairs: &[(u64, u32)]) -> Vec<usize> {
+    const PIECE: usize = 1 << 16;
+    let starts_in = |p: usize| {
+        let end = ((p + 1) * PIECE).min(pairs.len());
+        (p * PIECE..end).filter(|&i| i == 0 || pairs[i].0 != pairs[i - 1].0)
+    };
+    let pieces = pairs.len().div_ceil(PIECE);
+    let counts: Vec<usize> = (0..pieces)
+        .into_par_iter()
+        .map(|p| starts_in(p).count())
+        .collect();
+    let mut starts = vec![0; counts.iter().sum::<usize>() + 1];
+    *starts.last_mut().expect("one past the runs") = pairs.len();
+    let slices = crate::parallel::split_lengths(&mut starts, counts);
+    slices.into_par_iter().enumerate().for_each(|(p, out)| {
+        for (o, i) in out.iter_mut().zip(starts_in(p)) {
+            *o = i;
+        }
+    });
+    starts
 }
 
 /// Every (texel key, triangle) pair where the triangle overlaps the texel, sorted by key and
@@ -637,6 +658,27 @@ fn make_sample(t: &Surface, b: [f32; 3], seed: u32) -> (Sample, [f32; 3]) {
 #[cfg(test)]
 mod raster_test {
     use super::*;
+
+    #[test]
+    fn run_starts_are_where_each_key_first_appears() {
+        // Runs of 1–9 equal keys over several pieces, so runs cross the pieces' boundaries.
+        let mut r = crate::lights::unit_stream(5);
+        let mut pairs = Vec::new();
+        let mut key = 0u64;
+        while pairs.len() < 3 * (1 << 16) + 17 {
+            key += 1 + (r() * 3.0) as u64;
+            for _ in 0..1 + (r() * 9.0) as usize {
+                pairs.push((key, 0u32));
+            }
+        }
+        let mut want: Vec<usize> = (0..pairs.len())
+            .filter(|&i| i == 0 || pairs[i].0 != pairs[i - 1].0)
+            .collect();
+        want.push(pairs.len());
+        assert_eq!(run_starts(&pairs), want);
+        assert_eq!(run_starts(&[]), vec![0]);
+        assert_eq!(run_starts(&[(7, 1), (7, 2)]), vec![0, 2]);
+    }
 
     /// Does the unit texel square at (x, y) overlap the triangle? (Separating-axis test.)
     /// The reference [`row_span`] is checked against.
