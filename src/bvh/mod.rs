@@ -959,9 +959,8 @@ mod bvh_test {
 
     #[test]
     fn box_queries_find_every_triangle_whose_box_meets() {
-        // Each layout answers them its own way: the 8-wide tree's SIMD walk, the binary tree's,
-        // a CWBVH's kept binary BVH.
-        // A tree of one leaf, one of a few, and a deep one.
+        // Each layout answers them its own way (the 8-wide tree's SIMD walk, the binary tree's,
+        // a CWBVH's kept binary BVH), on a tree of one leaf, one of a few, and a deep one.
         for layout in [Layout::Wide, Layout::Binary, Layout::CwBvh] {
             for n in [1, 7, 2000] {
                 box_queries_in(layout, n);

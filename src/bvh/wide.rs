@@ -590,17 +590,10 @@ impl Wide {
             let n = &self.nodes[at as usize];
             let mask = n.meets(&lo4, &hi4);
             let inner = n.inner_mask();
-            let mut lanes = mask;
-            let mut down = [0u32; W];
-            let mut downs = 0;
-            while lanes != 0 {
-                let lane = lanes.trailing_zeros() as usize;
-                lanes &= lanes - 1;
-                if inner & (1 << lane) != 0 {
-                    down[downs] = n.child[lane];
-                    downs += 1;
-                    continue;
-                }
+            let mut leaves = mask & !inner;
+            while leaves != 0 {
+                let lane = leaves.trailing_zeros() as usize;
+                leaves &= leaves - 1;
                 let l = &self.leaves[n.child[lane] as usize];
                 let mut hit = 0xF >> (4 - l.count.min(4));
                 for axis in 0..3 {
@@ -616,8 +609,12 @@ impl Wide {
                     return false;
                 }
             }
-            for &child in down[..downs].iter().rev() {
-                stack.push(child);
+            // The inner lanes highest first, so the lowest is walked next.
+            let mut down = mask & inner;
+            while down != 0 {
+                let last = 31 - down.leading_zeros();
+                stack.push(n.child[last as usize]);
+                down &= !(1 << last);
             }
             match stack.pop() {
                 Some(next) => at = next,
