@@ -94,26 +94,30 @@ fn block(page: &Page, y0: usize, lines: usize, half: bool, level: u8) -> Vec<u8>
     let w = page.width;
     let bytes = if half { 2 } else { 4 };
     let n = lines * CHANNELS.len() * w * bytes;
-    let (mut evens, mut odds) = (Vec::with_capacity(n / 2), Vec::with_capacity(n / 2));
-    for y in y0..y0 + lines {
+    // The split written in place, a run of one channel of one line at a time into each half.
+    let mut split = vec![0u8; n];
+    let (evens, odds) = split.split_at_mut(n / 2);
+    let run = w * bytes / 2;
+    let runs = evens.chunks_exact_mut(run).zip(odds.chunks_exact_mut(run));
+    let rows = (y0..y0 + lines).flat_map(|y| CHANNELS.map(|(_, k)| (y, k)));
+    for ((e, o), (y, k)) in runs.zip(rows) {
         let row = &page.rgba[y * w..(y + 1) * w];
-        for (_, k) in CHANNELS {
-            if half {
-                for p in row {
-                    let [a, b] = half_sample(p[k]).to_le_bytes();
-                    evens.push(a);
-                    odds.push(b);
-                }
-            } else {
-                for p in row {
-                    let [a, b, c, d] = p[k].to_le_bytes();
-                    evens.extend_from_slice(&[a, c]);
-                    odds.extend_from_slice(&[b, d]);
-                }
+        if half {
+            for ((p, e), o) in row.iter().zip(e.iter_mut()).zip(o.iter_mut()) {
+                [*e, *o] = half_sample(p[k]).to_le_bytes();
+            }
+        } else {
+            for ((p, e), o) in row
+                .iter()
+                .zip(e.chunks_exact_mut(2))
+                .zip(o.chunks_exact_mut(2))
+            {
+                let [a, b, c, d] = p[k].to_le_bytes();
+                e.copy_from_slice(&[a, c]);
+                o.copy_from_slice(&[b, d]);
             }
         }
     }
-    let split = [evens, odds].concat();
     // Each byte minus its predecessor, plus 128 (the first byte as it is).
     let mut diff = Vec::with_capacity(n);
     diff.push(split[0]);
