@@ -455,7 +455,7 @@ fn run_starts(pairs: &[(u64, u32)]) -> Vec<usize> {
         .collect();
     let mut starts = vec![0; counts.iter().sum::<usize>() + 1];
     *starts.last_mut().expect("one past the runs") = pairs.len();
-    let slices = crate::parallel::split_lengths(&mut starts, counts);
+    let slices = split_lengths(&mut starts, counts);
     slices.into_par_iter().enumerate().for_each(|(p, out)| {
         for (o, i) in out.iter_mut().zip(starts_in(p)) {
             *o = i;
