@@ -9,6 +9,7 @@ pub mod cli;
 pub mod config;
 pub mod inspect;
 pub mod lights;
+pub mod memory;
 pub mod output;
 pub mod parallel;
 pub mod pipeline;
@@ -27,7 +28,7 @@ pub mod validity;
 /// that build's time on this project's machines; mimalloc keeps freed memory for the next
 /// allocation (a batch's next bake, the next stage). Built without transparent huge pages
 /// (`no_thp`): with them a one-shot bake stalled in huge-page faults. Measured in README
-/// "Scaling".
+/// "Scaling". The bake's few bulk buffers ask for huge pages themselves ([`memory`]).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -7,6 +7,8 @@ fn main() {
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         unsafe { std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir()) };
     }
+    // Huge pages for the bake's bulk buffers only (lumel::memory).
+    lumel::memory::allow_advised();
     let cli = lumel::cli::Cli::parse();
     std::process::exit(lumel::cli::run(cli));
 }

@@ -24,6 +24,7 @@ pub fn build_pages(pages: u32, size: u32, texels: &[Texel], values: &[[f32; 3]])
         .into_par_iter()
         .map(|p| {
             let mut rgba = vec![[0.0f32; 4]; n * n];
+            crate::memory::advise(&mut rgba);
             if in_order {
                 let at = |page: u32, y: usize| {
                     texels.partition_point(|t| (t.page, t.y as usize) < (page, y))

@@ -342,6 +342,10 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     let mut samples: Vec<Sample> = bytemuck::zeroed_vec(covered * spt);
     let mut triangles: Vec<u32> = bytemuck::zeroed_vec(covered * spt);
     let mut texels: Vec<Texel> = bytemuck::zeroed_vec(covered);
+    // Untouched yet (zeroed, fresh from the system): huge pages save most of their faults.
+    crate::memory::advise(&mut samples);
+    crate::memory::advise(&mut triangles);
+    crate::memory::advise(&mut texels);
     let written: Vec<(usize, Vec<Origin>)> = starts[..covered]
         .par_chunks(CHUNK)
         .zip(samples.par_chunks_mut(CHUNK * spt))
@@ -532,8 +536,18 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         .into_par_iter()
         .map(|b| {
             let (_, y0) = band_of(b);
-            let mut local = Vec::new();
-            for &ti in &members[start[b] as usize..start[b + 1] as usize] {
+            let members = &members[start[b] as usize..start[b + 1] as usize];
+            // At most each triangle's texel box within the band (reserved: grown, the list was
+            // copied as it doubled; capacity never written is never touched).
+            let most: usize = (members.iter())
+                .map(|&ti| {
+                    let (cols, rows) = texel_box(&tris[ti as usize].uv, size);
+                    let rows = rows.start.max(y0)..rows.end.min(y0 + BAND_ROWS);
+                    cols.len() * rows.len()
+                })
+                .sum();
+            let mut local = Vec::with_capacity(most);
+            for &ti in members {
                 covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
                     local.push((key(0, x, y - y0) as u32, ti))
                 });
@@ -543,6 +557,7 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         .collect();
     // ...then counting-sorted straight into its place in the whole list (sizes now known).
     let mut out = vec![(0u64, 0u32); local.iter().map(Vec::len).sum()];
+    crate::memory::advise(&mut out);
     let parts = split_lengths(&mut out, local.iter().map(Vec::len));
     (parts.into_par_iter().zip(&local).enumerate()).for_each_init(
         || vec![0u32; band_texels + 1],

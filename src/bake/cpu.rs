@@ -42,6 +42,7 @@ impl Backend for CpuBackend {
         // whatever the scheduling.
         let chunk = TILE * 16;
         let mut irradiance = vec![[0.0f32; 3]; n];
+        crate::memory::advise(&mut irradiance);
         let counters = (input.samples.par_chunks(chunk))
             .zip(irradiance.par_chunks_mut(chunk))
             .enumerate()

@@ -785,6 +785,46 @@ impl Occluders {
         best.map(|(t, i)| (t / self.space, i))
     }
 
+    /// [`closest_cached`](Self::closest_cached) for four rays from one origin (validity's
+    /// probes), a cache slot each: on the 8-wide tree one walk for all four
+    /// ([`wide::Wide::closest4`]); the same nearest distances, and between triangles at exactly
+    /// one distance perhaps another of them.
+    pub fn closest_cached4(
+        &self,
+        origin: Vec3,
+        dirs: &[Vec3; 4],
+        tmax: f32,
+        cache: &mut [u32; 4],
+        entry: Option<&wide::Entry>,
+    ) -> [Option<(f32, usize)>; 4] {
+        let Tree::Wide(w) = &self.tree else {
+            return std::array::from_fn(|k| {
+                self.closest_cached(origin, dirs[k], tmax, &mut cache[k], entry)
+            });
+        };
+        let (o, tm) = (origin * self.space, tmax * self.space);
+        let wr = dirs.map(|d| WatertightRay::new(o.into(), d.into(), tm));
+        let mut cached = [None; 4];
+        let bound = std::array::from_fn(|k| {
+            if let Some(t) = self.tris.get(cache[k] as usize) {
+                let d = wr[k].intersect(t[0], t[1], t[2]);
+                if d < tm {
+                    cached[k] = Some((d, cache[k] as usize));
+                    return d;
+                }
+            }
+            tm
+        });
+        let nearer = w.closest4(entry, &wr, &dirs.map(traversal_dir), bound);
+        std::array::from_fn(|k| {
+            let best = nearer[k].map(|(t, i)| (t, i as usize)).or(cached[k]);
+            if let Some((_, i)) = best {
+                cache[k] = i as u32;
+            }
+            best.map(|(t, i)| (t / self.space, i))
+        })
+    }
+
     /// The nearest hit in (0, bound), occlusion space.
     fn nearest_within(
         &self,
@@ -1314,6 +1354,47 @@ mod bvh_test {
             }
         }
         assert!(hits > 3000, "{hits}");
+    }
+
+    /// Four probes from one origin with their cache slots: the nearest distances bit for bit
+    /// what one probe at a time finds, a triangle at that distance named and left in its slot,
+    /// on every CPU layout (the 8-wide one walks all four together), with entries or without.
+    #[test]
+    fn four_cached_probes_are_four_cached_probes() {
+        let mut r = crate::lights::unit_stream(19);
+        let tris = stacked_quads(200, &mut r);
+        for layout in [Layout::Wide, Layout::CwBvh, Layout::Binary] {
+            let occ = Occluders::build(&tris, layout, BuildQuality::Medium);
+            let (mut four_cache, mut one_cache) = ([NO_OCCLUDER; 4], [NO_OCCLUDER; 4]);
+            let mut hits = 0;
+            for k in 0..3000 {
+                // Neighbouring origins, so the cache slots often name the nearest hit.
+                let o = Vec3::new((k / 10) as f32 * 0.006 - 0.9, 0.0, r() * 0.02);
+                let dirs = [0; 4].map(|_| Vec3::new(r() - 0.5, 2.0, r() - 0.5).normalize());
+                let entry = occ.entry(o - Vec3::splat(1.5), o + Vec3::splat(1.5));
+                let four = occ.closest_cached4(o, &dirs, 1.5, &mut four_cache, entry.as_ref());
+                for j in 0..4 {
+                    let one = occ.closest_cached(o, dirs[j], 1.5, &mut one_cache[j], None);
+                    assert_eq!(
+                        four[j].map(|h| h.0.to_bits()),
+                        one.map(|h| h.0.to_bits()),
+                        "{layout:?}, case {k}, probe {j}"
+                    );
+                    if let Some((d, i)) = four[j] {
+                        assert_eq!(four_cache[j], i as u32);
+                        let t = &occ.tris[i];
+                        let o = o * occ.space;
+                        let wr = WatertightRay::new(o.into(), dirs[j].into(), 1.5 * occ.space);
+                        assert_eq!(
+                            (wr.intersect(t[0], t[1], t[2]) / occ.space).to_bits(),
+                            d.to_bits()
+                        );
+                        hits += 1;
+                    }
+                }
+            }
+            assert!(hits > 3000, "{layout:?}: {hits}");
+        }
     }
 
     #[test]

@@ -283,8 +283,12 @@ impl Wide {
     /// The nodes and leaf runs of [`collapse`](Self::collapse); the leaves' triangles unset.
     fn collapse_nodes(bvh: &Bvh2) -> (Self, Vec<u32>) {
         let src = &bvh.nodes;
-        let mut nodes = vec![EMPTY_NODE];
-        let mut leaves = Vec::new();
+        // Reserved once (grown, they were copied over and over): each 8-wide node stands for at
+        // least one inner binary node, each leaf for at least one binary leaf, and a binary
+        // tree of n nodes has (n − 1) / 2 inner ones.
+        let mut nodes = Vec::with_capacity(src.len() / 2 + 1);
+        nodes.push(EMPTY_NODE);
+        let mut leaves = Vec::with_capacity(src.len() / 2 + 1);
         let mut order = Vec::with_capacity(bvh.primitive_indices.len());
         if src.is_empty() {
             return (Wide { nodes, leaves }, order);
@@ -482,10 +486,11 @@ impl Wide {
 
     /// An [`Entry`] for segments that lie in the box `[lo, hi]`: starting from the root's lanes
     /// that meet the box, a lane holding an inner node is replaced by that node's lanes that
-    /// meet it — largest box first — while at most eight lanes remain. Every triangle whose box
-    /// meets `[lo, hi]` lies under one of them (a node's box holds its subtree's), so a segment
-    /// inside the box meets nothing the entry's lanes do not lead to. A lane whose node has no
-    /// lane meeting the box is dropped when opened; a box that meets nothing gets an empty entry.
+    /// meet it — largest box first — while at most [`ENTRY_LANES`] lanes remain. Every
+    /// triangle whose box meets `[lo, hi]` lies under one of them (a node's box holds its
+    /// subtree's), so a segment inside the box meets nothing the entry's lanes do not lead to.
+    /// A lane whose node has no lane meeting the box is dropped when opened; a box that meets
+    /// nothing gets an empty entry.
     pub fn entry(&self, lo: Vec3A, hi: Vec3A) -> Entry {
         let (lo4, hi4) = (
             lo.to_array().map(Vec4::splat),
@@ -642,6 +647,128 @@ impl Wide {
         start.child[..ENTRY_LANES].copy_from_slice(&entry.child);
         start.count[..ENTRY_LANES].copy_from_slice(&entry.count);
         self.closest_from(&start, wr, dir, bound)
+    }
+
+    /// [`closest`](Self::closest) for four rays from one origin (validity's probes), each
+    /// with its own bound, in one walk: a node is opened once for the rays whose segments meet
+    /// it, not once per ray, and a ray drops out of a subtree its bound has passed. Each ray's
+    /// nearest distance is what its own walk finds, bit for bit (the same box and leaf tests);
+    /// between triangles at exactly one distance the first met wins, and the walk's order
+    /// (children by the least entry distance of their rays) may meet another first. Walked from
+    /// `entry` where it is given, as [`closest_in`](Self::closest_in).
+    #[inline]
+    pub fn closest4(
+        &self,
+        entry: Option<&Entry>,
+        wr: &[WatertightRay; 4],
+        dirs: &[Vec3A; 4],
+        bound: [f32; 4],
+    ) -> [Option<(f32, u32)>; 4] {
+        match entry {
+            Some(e) if !e.root => {
+                let mut start = EMPTY_NODE;
+                start.b[0] = e.b;
+                start.child[..ENTRY_LANES].copy_from_slice(&e.child);
+                start.count[..ENTRY_LANES].copy_from_slice(&e.count);
+                self.closest4_from(&start, wr, dirs, bound)
+            }
+            _ => self.closest4_from(&self.nodes[0], wr, dirs, bound),
+        }
+    }
+
+    #[inline(always)]
+    fn closest4_from(
+        &self,
+        start: &Node,
+        wr: &[WatertightRay; 4],
+        dirs: &[Vec3A; 4],
+        bound: [f32; 4],
+    ) -> [Option<(f32, u32)>; 4] {
+        let rays: [BoxRay; 4] = std::array::from_fn(|r| BoxRay::new(wr[r].origin, dirs[r]));
+        let leaf_rays = wr.each_ref().map(LeafRay::new);
+        // Each entry: a node and its rays' entry distances (∞ for a ray that misses its box).
+        let mut stack: Stack<(u32, Vec4)> = Stack::new();
+        let mut best: [Option<(f32, u32)>; 4] = [None; 4];
+        let mut bound = Vec4::from_array(bound);
+        let mut n = start;
+        let mut active = 0xFu32;
+        loop {
+            // Per ray, the lanes its segment meets and their entry distances.
+            let mut masks = [0u32; 4];
+            let mut near = [Vec4::INFINITY; W];
+            let mut any = 0u32;
+            for r in 0..4 {
+                if active & (1 << r) == 0 {
+                    continue;
+                }
+                let (m, d) = rays[r].test(n, bound[r]);
+                masks[r] = m;
+                any |= m;
+                let (d0, d1) = (d[0].to_array(), d[1].to_array());
+                let d = [d0[0], d0[1], d0[2], d0[3], d1[0], d1[1], d1[2], d1[3]];
+                let mut m = m;
+                while m != 0 {
+                    let lane = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    near[lane][r] = d[lane];
+                }
+            }
+            // Lanes by their least entry distance, nearest first.
+            let mut order = [(0f32, 0usize); W];
+            let mut k = 0;
+            let mut m = any;
+            while m != 0 {
+                let lane = m.trailing_zeros() as usize;
+                m &= m - 1;
+                let key = near[lane].min_element();
+                let mut j = k;
+                while j > 0 && order[j - 1].0 > key {
+                    order[j] = order[j - 1];
+                    j -= 1;
+                }
+                order[j] = (key, lane);
+                k += 1;
+            }
+            for &(_, lane) in &order[..k] {
+                let (child, count) = (n.child[lane], n.count[lane]);
+                if count == 0 {
+                    continue;
+                }
+                let l = &self.leaves[child as usize];
+                for r in 0..4 {
+                    if masks[r] & (1 << lane) == 0 {
+                        continue;
+                    }
+                    let b = bound[r];
+                    let d = leaf_rays[r].distances(l);
+                    let d = Vec4::select(d.cmplt(Vec4::splat(b)), d, Vec4::INFINITY);
+                    let least = d.min_element();
+                    if least < b {
+                        let t = d.cmpeq(Vec4::splat(least)).bitmask().trailing_zeros();
+                        bound[r] = least;
+                        best[r] = Some((least, l.first + t));
+                    }
+                }
+            }
+            for &(_, lane) in order[..k].iter().rev() {
+                if n.count[lane] == 0 {
+                    stack.push((n.child[lane], near[lane]));
+                }
+            }
+            loop {
+                match stack.pop() {
+                    Some((next, t)) => {
+                        // Entry distances are not widened: leave room for their rounding.
+                        active = t.cmple(bound * ROBUST).bitmask();
+                        if active != 0 {
+                            n = &self.nodes[next as usize];
+                            break;
+                        }
+                    }
+                    None => return best,
+                }
+            }
+        }
     }
 
     #[inline(always)]
@@ -932,6 +1059,65 @@ mod wide_test {
                 }
             }
             assert!(hits > 50, "{n}: {hits} hits");
+            if n == 3000 {
+                assert!(deep > 1000, "{deep} entries below the root");
+            }
+        }
+    }
+
+    /// Four rays from one origin walked together: each ray's nearest distance bit for bit what
+    /// its own walk finds, and a triangle at that distance named (at a tie perhaps another
+    /// than its own walk's), from the root and from entries, each ray with its own bound —
+    /// rays along axes and rays whose bound ends before anything among them.
+    #[test]
+    fn four_rays_walked_together_meet_what_each_meets_alone() {
+        let mut r = crate::lights::unit_stream(47);
+        for n in [1, 4, 40, 3000] {
+            let tris = soup(n, 300 + n as u32);
+            let (w, order) = Wide::collapse(&bvh2(&tris), &tris);
+            let b = bvh2(&tris);
+            let ordered: Vec<Triangle> = order
+                .iter()
+                .map(|&s| tris[b.primitive_indices[s as usize] as usize])
+                .collect();
+            let (mut hits, mut deep) = (0, 0);
+            for k in 0..3000 {
+                let o = if k % 2 == 0 {
+                    ordered[(r() * n as f32) as usize % n].v0 + Vec3A::new(r(), r(), r()) - 0.5
+                } else {
+                    Vec3A::new(r(), r(), r()) * 22.0 - 1.0
+                };
+                let dirs: [Vec3A; 4] = std::array::from_fn(|j| {
+                    if k % 5 == 0 && j == 0 {
+                        [Vec3A::X, Vec3A::Y, Vec3A::Z][k % 3]
+                    } else {
+                        (Vec3A::new(r(), r(), r()) - 0.5).normalize()
+                    }
+                });
+                let reach = [0.3, 2.0, 25.0][k % 3];
+                let bound: [f32; 4] = std::array::from_fn(|_| reach * (0.25 + r()));
+                let wr = dirs.map(|d| WatertightRay::new(o, d, reach));
+                let half = Vec3A::splat(reach);
+                let entry = w.entry(o - half, o + half);
+                deep += !entry.root as u32;
+                for start in [None, Some(&entry)] {
+                    let four = w.closest4(start, &wr, &dirs, bound);
+                    for j in 0..4 {
+                        let one = w.closest(&wr[j], dirs[j], bound[j]);
+                        assert_eq!(
+                            four[j].map(|h| h.0.to_bits()),
+                            one.map(|h| h.0.to_bits()),
+                            "{n} triangles, case {k}, ray {j}"
+                        );
+                        if let Some((d, i)) = four[j] {
+                            let t = &ordered[i as usize];
+                            assert_eq!(wr[j].intersect(t.v0, t.v1, t.v2).to_bits(), d.to_bits());
+                            hits += 1;
+                        }
+                    }
+                }
+            }
+            assert!(hits > 100, "{n}: {hits} hits");
             if n == 3000 {
                 assert!(deep > 1000, "{deep} entries below the root");
             }

@@ -125,8 +125,16 @@ pub fn export(
         .as_object_mut()
         .ok_or_else(|| anyhow!("glTF root is not an object"))?;
 
-    // 1. One buffer: the source buffers back to back, views rebased.
-    let mut data = Vec::new();
+    // 1. One buffer: the source buffers back to back, views rebased. Reserved for them and
+    // what step 2 appends (each unwrapped vertex's attributes, typically under 64 bytes, and
+    // its UV; 4 bytes an index), so it is not copied as it grows; unused capacity is never
+    // touched.
+    let appended: usize = (atlas.instances.iter())
+        .map(|iu| iu.vertices.len() * 72 + iu.triangles.len() * 12)
+        .sum();
+    let mut data =
+        Vec::with_capacity(src.buffers.iter().map(|b| b.len() + 3).sum::<usize>() + appended);
+    crate::memory::advise(&mut data);
     let mut base = Vec::new();
     for b in &src.buffers {
         while data.len() % 4 != 0 {

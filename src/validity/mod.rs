@@ -120,9 +120,7 @@ impl<'a> Prober<'a> {
         let dirs = probe_dirs(s);
         let hits = match among {
             Some(tris) => all.closest_among4(origin, &dirs, reach, tris),
-            None => std::array::from_fn(|k| {
-                all.closest_cached(origin, dirs[k], reach, &mut self.cache[k], local.entry)
-            }),
+            None => all.closest_cached4(origin, &dirs, reach, &mut self.cache, local.entry),
         };
         std::array::from_fn(|k| {
             hits[k].map(|(t, i)| {
