@@ -862,6 +862,16 @@ mod wide_test {
         super::super::ploc_bvh2(tris, BvhBuildParams::medium_build())
     }
 
+    /// The 8-wide tree over `tris`, and the triangles in the order it numbers them.
+    fn wide_in_order(tris: &[Triangle]) -> (Wide, Vec<Triangle>) {
+        let b = bvh2(tris);
+        let (w, order) = Wide::collapse(&b, tris);
+        let ordered = (order.iter())
+            .map(|&s| tris[b.primitive_indices[s as usize] as usize])
+            .collect();
+        (w, ordered)
+    }
+
     /// Every lane's box holds what is under it, and the leaves hold every primitive slot once,
     /// at most LEAF_MAX each.
     #[test]
@@ -961,12 +971,7 @@ mod wide_test {
             if n < 5 {
                 tris.truncate(n);
             }
-            let b = bvh2(&tris);
-            let (w, order) = Wide::collapse(&b, &tris);
-            let ordered: Vec<Triangle> = order
-                .iter()
-                .map(|&s| tris[b.primitive_indices[s as usize] as usize])
-                .collect();
+            let (w, ordered) = wide_in_order(&tris);
             let (mut hits, mut misses) = (0, 0);
             for k in 0..4000 {
                 let (o, dir) = if k % 2 == 0 {
@@ -1074,12 +1079,7 @@ mod wide_test {
         let mut r = crate::lights::unit_stream(47);
         for n in [1, 4, 40, 3000] {
             let tris = soup(n, 300 + n as u32);
-            let (w, order) = Wide::collapse(&bvh2(&tris), &tris);
-            let b = bvh2(&tris);
-            let ordered: Vec<Triangle> = order
-                .iter()
-                .map(|&s| tris[b.primitive_indices[s as usize] as usize])
-                .collect();
+            let (w, ordered) = wide_in_order(&tris);
             let (mut hits, mut deep) = (0, 0);
             for k in 0..3000 {
                 let o = if k % 2 == 0 {
