@@ -768,19 +768,33 @@ impl Occluders {
     ) -> Option<(f32, usize)> {
         let (o, tm) = (origin * self.space, tmax * self.space);
         let wr = WatertightRay::new(o.into(), dir.into(), tm);
-        let mut bound = tm;
-        let mut cached = None;
-        if let Some(t) = self.tris.get(*cache as usize) {
-            let d = wr.intersect(t[0], t[1], t[2]);
-            if d < tm {
-                bound = d;
-                cached = Some((d, *cache as usize));
-            }
-        }
+        let cached = self.cached_hit(&wr, *cache);
+        let bound = cached.map_or(tm, |c| c.0);
         let nearer = self.nearest_within(&wr, o, dir, bound, entry);
+        self.settle(nearer, cached, cache)
+    }
+
+    /// The hit cache's triangle, where `wr` meets it within its tmax: distance (occlusion
+    /// space) and index.
+    #[inline]
+    fn cached_hit(&self, wr: &WatertightRay, slot: u32) -> Option<(f32, usize)> {
+        let t = self.tris.get(slot as usize)?;
+        let d = wr.intersect(t[0], t[1], t[2]);
+        (d < wr.tmax).then_some((d, slot as usize))
+    }
+
+    /// A cached search's answer: anything nearer than the cached hit, else the cached hit; the
+    /// slot set to it, the distance in world units.
+    #[inline]
+    fn settle(
+        &self,
+        nearer: Option<(f32, usize)>,
+        cached: Option<(f32, usize)>,
+        slot: &mut u32,
+    ) -> Option<(f32, usize)> {
         let best = nearer.or(cached);
         if let Some((_, i)) = best {
-            *cache = i as u32;
+            *slot = i as u32;
         }
         best.map(|(t, i)| (t / self.space, i))
     }
@@ -804,24 +818,12 @@ impl Occluders {
         };
         let (o, tm) = (origin * self.space, tmax * self.space);
         let wr = dirs.map(|d| WatertightRay::new(o.into(), d.into(), tm));
-        let mut cached = [None; 4];
-        let bound = std::array::from_fn(|k| {
-            if let Some(t) = self.tris.get(cache[k] as usize) {
-                let d = wr[k].intersect(t[0], t[1], t[2]);
-                if d < tm {
-                    cached[k] = Some((d, cache[k] as usize));
-                    return d;
-                }
-            }
-            tm
-        });
+        let cached: [_; 4] = std::array::from_fn(|k| self.cached_hit(&wr[k], cache[k]));
+        let bound = cached.map(|c| c.map_or(tm, |c| c.0));
         let nearer = w.closest4(entry, &wr, &dirs.map(traversal_dir), bound);
         std::array::from_fn(|k| {
-            let best = nearer[k].map(|(t, i)| (t, i as usize)).or(cached[k]);
-            if let Some((_, i)) = best {
-                cache[k] = i as u32;
-            }
-            best.map(|(t, i)| (t / self.space, i))
+            let nearer = nearer[k].map(|(t, i)| (t, i as usize));
+            self.settle(nearer, cached[k], &mut cache[k])
         })
     }
 

@@ -121,6 +121,19 @@ pub struct Entry {
 /// Lanes of an [`Entry`].
 const ENTRY_LANES: usize = 4;
 
+impl Entry {
+    /// The entry as a node to start a walk from: its lanes in the lower half, the upper half
+    /// empty (and so skipped).
+    #[inline(always)]
+    fn as_node(&self) -> Node {
+        let mut n = EMPTY_NODE;
+        n.b[0] = self.b;
+        n.child[..ENTRY_LANES].copy_from_slice(&self.child);
+        n.count[..ENTRY_LANES].copy_from_slice(&self.count);
+        n
+    }
+}
+
 /// The 8-wide tree; node 0 is the root.
 pub struct Wide {
     nodes: Vec<Node>,
@@ -641,12 +654,7 @@ impl Wide {
         if entry.root {
             return self.closest(wr, dir, bound);
         }
-        // The entry as a node whose upper half is empty (and so skipped).
-        let mut start = EMPTY_NODE;
-        start.b[0] = entry.b;
-        start.child[..ENTRY_LANES].copy_from_slice(&entry.child);
-        start.count[..ENTRY_LANES].copy_from_slice(&entry.count);
-        self.closest_from(&start, wr, dir, bound)
+        self.closest_from(&entry.as_node(), wr, dir, bound)
     }
 
     /// [`closest`](Self::closest) for four rays from one origin (validity's probes), each
@@ -665,13 +673,7 @@ impl Wide {
         bound: [f32; 4],
     ) -> [Option<(f32, u32)>; 4] {
         match entry {
-            Some(e) if !e.root => {
-                let mut start = EMPTY_NODE;
-                start.b[0] = e.b;
-                start.child[..ENTRY_LANES].copy_from_slice(&e.child);
-                start.count[..ENTRY_LANES].copy_from_slice(&e.count);
-                self.closest4_from(&start, wr, dirs, bound)
-            }
+            Some(e) if !e.root => self.closest4_from(&e.as_node(), wr, dirs, bound),
             _ => self.closest4_from(&self.nodes[0], wr, dirs, bound),
         }
     }
