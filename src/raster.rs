@@ -536,18 +536,8 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         .into_par_iter()
         .map(|b| {
             let (_, y0) = band_of(b);
-            let members = &members[start[b] as usize..start[b + 1] as usize];
-            // At most each triangle's texel box within the band (reserved: grown, the list was
-            // copied as it doubled; capacity never written is never touched).
-            let most: usize = (members.iter())
-                .map(|&ti| {
-                    let (cols, rows) = texel_box(&tris[ti as usize].uv, size);
-                    let rows = rows.start.max(y0)..rows.end.min(y0 + BAND_ROWS);
-                    cols.len() * rows.len()
-                })
-                .sum();
-            let mut local = Vec::with_capacity(most);
-            for &ti in members {
+            let mut local = Vec::new();
+            for &ti in &members[start[b] as usize..start[b + 1] as usize] {
                 covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
                     local.push((key(0, x, y - y0) as u32, ti))
                 });
