@@ -4,6 +4,7 @@
 
 use crate::output::exr::Page;
 use crate::raster::Texel;
+use glam::{BVec4A, Vec4};
 use rayon::prelude::*;
 
 /// Page rows a thread fills or scans as one piece of work.
@@ -60,7 +61,8 @@ pub fn build_pages(pages: u32, size: u32, texels: &[Texel], values: &[[f32; 3]])
 /// left them, and only rows next to one that changed in the last pass (at first, next to one
 /// with a covered texel): a sparse 2048² page dilates in milliseconds. Per row, which texels
 /// have a filled neighbour is one vectorisable OR of the three rows shifted, so only those are
-/// averaged.
+/// averaged; they are found eight at a time (a word of the row's flags), and each one's sum
+/// takes its neighbours' colours four channels per SIMD add, with no branch on which are filled.
 pub fn dilate(page: &mut Page, passes: u32) {
     let (w, h) = (page.width, page.height);
     if w == 0 || h == 0 {
@@ -70,7 +72,7 @@ pub fn dilate(page: &mut Page, passes: u32) {
     let mut changed: Vec<bool> = filled.par_chunks(w).map(|r| r.contains(&1)).collect();
     for _ in 0..passes {
         let (rgba, known, last) = (&page.rgba, &filled, &changed);
-        let updates: Vec<Vec<(u32, [f32; 3])>> = (0..h)
+        let updates: Vec<Vec<(u32, [f32; 4])>> = (0..h)
             .into_par_iter()
             .map_init(
                 || vec![0u8; w],
@@ -100,21 +102,26 @@ pub fn dilate(page: &mut Page, passes: u32) {
                         }
                     }
                     let here = row(y);
-                    let mut out = Vec::new();
-                    for x in 0..w {
-                        if near[x] == 0 || here[x] != 0 {
-                            continue;
-                        }
-                        let (mut acc, mut k) = ([0.0f32; 3], 0);
+                    // Candidates: empty texels with a filled neighbour, found a word of eight
+                    // texels at a time (most words of a row have none).
+                    for (n, &f) in near.iter_mut().zip(here) {
+                        *n &= !f & 1;
+                    }
+                    let mut out = Vec::with_capacity(near.iter().map(|&n| n as usize).sum());
+                    let interior_row = y > 0 && y + 1 < h;
+                    let mut at = |x: usize| {
+                        let (mut acc, mut k) = (Vec4::ZERO, 0u32);
+                        // A neighbour's colour where it is filled and +0.0 where not, selected
+                        // rather than branched on, all four channels in one SIMD add. A sum
+                        // that starts at +0.0 is never -0.0, so adding +0.0 changes none of its
+                        // bits: each channel's sum is the filled neighbours' alone, in order.
                         let mut add = |j: usize| {
-                            if known[j] != 0 {
-                                let v = rgba[j];
-                                acc = [acc[0] + v[0], acc[1] + v[1], acc[2] + v[2]];
-                                k += 1;
-                            }
+                            let filled = BVec4A::splat(known[j] != 0);
+                            acc += Vec4::select(filled, Vec4::from_array(rgba[j]), Vec4::ZERO);
+                            k += known[j] as u32;
                         };
                         let i = y * w + x;
-                        if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+                        if interior_row && x > 0 && x + 1 < w {
                             // Interior (nearly all): the same order, unrolled.
                             let (up, down) = (i - w, i + w);
                             for j in [up - 1, up, up + 1, i - 1, i + 1, down - 1, down, down + 1] {
@@ -129,7 +136,22 @@ pub fn dilate(page: &mut Page, passes: u32) {
                                 }
                             }
                         }
-                        out.push((x as u32, acc.map(|a| a / k as f32)));
+                        out.push((x as u32, (acc / k as f32).truncate().extend(0.0).to_array()));
+                    };
+                    let words = near.chunks_exact(8);
+                    let tail = words.remainder();
+                    for (wi, word) in words.enumerate() {
+                        let mut bits = u64::from_le_bytes(word.try_into().unwrap());
+                        while bits != 0 {
+                            at(wi * 8 + bits.trailing_zeros() as usize / 8);
+                            bits &= bits - 1;
+                        }
+                    }
+                    let base = w - tail.len();
+                    for (x, &n) in tail.iter().enumerate() {
+                        if n != 0 {
+                            at(base + x);
+                        }
                     }
                     out
                 },
@@ -145,7 +167,7 @@ pub fn dilate(page: &mut Page, passes: u32) {
             .for_each(|(((px, f), c), u)| {
                 *c = !u.is_empty();
                 for &(x, v) in u {
-                    px[x as usize] = [v[0], v[1], v[2], 0.0];
+                    px[x as usize] = v;
                     f[x as usize] = 1;
                 }
             });
@@ -264,6 +286,37 @@ mod post_test {
                     "{n}² page, {first} texels, {passes} passes"
                 );
             }
+        }
+    }
+
+    /// Empty texels that already hold colour (NaN, ∞, a stale value: A = 0 marks them empty)
+    /// give none of it to their neighbours: the selected sums are the filled neighbours' alone.
+    #[test]
+    fn colour_left_in_empty_texels_is_never_averaged_in() {
+        let (w, h) = (9, 7);
+        let mut rgba = vec![[0.0f32; 4]; w * h];
+        for (i, px) in rgba.iter_mut().enumerate() {
+            *px = match i % 4 {
+                0 => [i as f32 * 0.25, 2.0, 1.0 / (i + 1) as f32, 1.0],
+                1 => [f32::NAN, 1.0, 1.0, 0.0],
+                2 => [f32::INFINITY, -3.0, 1e30, 0.0],
+                _ => [0.0; 4],
+            };
+        }
+        for passes in [1, 2, 5] {
+            let mut a = Page {
+                width: w,
+                height: h,
+                rgba: rgba.clone(),
+            };
+            let mut b = Page {
+                width: w,
+                height: h,
+                rgba: rgba.clone(),
+            };
+            dilate(&mut a, passes);
+            dilate_full_scan(&mut b, passes);
+            assert_eq!(bits(&a), bits(&b), "{passes} passes");
         }
     }
 
