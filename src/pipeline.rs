@@ -93,16 +93,15 @@ fn lap(t: &mut Instant) -> f64 {
 
 /// Load, apply the lights sidecar and resolve settings.
 pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
-    // The input's hash is taken beside the load (each is one core's work).
+    // The input is read once, then hashed beside the load (each is one core's work).
+    let bytes = std::fs::read(&job.input)
+        .with_context(|| format!("{}: cannot read file", job.input.display()))?;
     let (sha, scene) = rayon::join(
-        || {
-            std::fs::read(&job.input)
-                .map(|bytes| sha256_hex(&bytes))
-                .with_context(|| format!("{}: cannot read file", job.input.display()))
-        },
-        || scene::load(&job.input),
+        || sha256_hex(&bytes),
+        || scene::load::load_from(&job.input, &bytes),
     );
-    let (sha, mut scene) = (sha?, scene?);
+    let mut scene = scene?;
+    drop(bytes);
     if let Some(l) = &job.lights {
         scene::sidecar::apply(&mut scene, l)?;
     }

@@ -37,24 +37,35 @@ const GEOMETRY_EXTENSIONS: &[&str] = &[
 pub fn load(path: &Path) -> Result<Scene> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).with_context(|| format!("{name}: cannot read file"))?;
-    load_bytes(path, &bytes).map_err(|e| anyhow!("{name}: {e:#}"))
+    load_from(path, &bytes)
+}
+
+/// [`load`] from the file's bytes, already read (the pipeline hashes the same bytes).
+pub fn load_from(path: &Path, bytes: &[u8]) -> Result<Scene> {
+    load_bytes(path, bytes).map_err(|e| anyhow!("{}: {e:#}", path.display()))
 }
 
 fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
     let is_glb = bytes.starts_with(b"glTF");
-    let gltf = gltf::Gltf::from_slice_without_validation(bytes)
-        .map_err(|e| anyhow!("not a valid glTF 2.0 file: {e}"))?;
-    let raw: Value = if is_glb {
-        let glb = gltf::binary::Glb::from_slice(bytes).map_err(|e| anyhow!("bad GLB: {e}"))?;
-        serde_json::from_slice(&glb.json)?
-    } else {
-        serde_json::from_slice(bytes)?
-    };
+    let invalid = |e: &dyn std::fmt::Display| anyhow!("not a valid glTF 2.0 file: {e}");
+    // The GLB's chunks are borrowed from `bytes`, and the BIN chunk copied once, into the
+    // buffer the scene keeps (gltf's own `Gltf::from_slice` copies it, and its blob was then
+    // cloned: two copies of a level's geometry to fault in and fill).
+    let glb = is_glb
+        .then(|| gltf::binary::Glb::from_slice(bytes))
+        .transpose()
+        .map_err(|e| invalid(&e))?;
+    let json = glb.as_ref().map_or(bytes, |g| &g.json);
+    let document = gltf::Document::from_json_without_validation(
+        gltf::json::deserialize::from_slice(json).map_err(|e| invalid(&e))?,
+    );
+    let raw: Value = serde_json::from_slice(json)?;
+    let bin = glb.as_ref().and_then(|g| g.bin.as_deref());
     let mut warnings = Vec::new();
 
     // Validate, tolerating required extensions the bake does not need (they change shading,
     // not geometry): a strict loader would refuse truck_town for EXT_texture_webp.
-    let root = gltf.document.as_json();
+    let root = document.as_json();
     let mut errors = Vec::new();
     // gltf-json's own primitive check indexes `accessors[POSITION]` unchecked (found by
     // tests/fuzz.rs): refuse an out-of-range attribute or index accessor before it runs.
@@ -110,8 +121,8 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
     }
 
     let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let buffers = load_buffers(&gltf.document, &base_dir, gltf.blob.clone())?;
-    for img in gltf.document.images() {
+    let buffers = load_buffers(&document, &base_dir, bin.map(<[u8]>::to_vec))?;
+    for img in document.images() {
         if let gltf::image::Source::Uri { uri, .. } = img.source()
             && !uri.starts_with("data:")
             && !base_dir.join(uri_path(uri)).exists()
@@ -123,7 +134,7 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
         }
     }
 
-    let doc = &gltf.document;
+    let doc = &document;
     let materials = load_materials(doc, &raw, &mut warnings)?;
     let default_material = materials.len() as u32 - 1;
 
@@ -251,7 +262,7 @@ fn load_bytes(path: &Path, bytes: &[u8]) -> Result<Scene> {
         degenerate_dropped: dropped,
         warnings,
         source: Source {
-            document: gltf.document,
+            document,
             buffers,
             raw,
             is_glb,
