@@ -304,20 +304,22 @@ mod post_test {
             };
         }
         for passes in [1, 2, 5] {
-            let mut a = Page {
-                width: w,
-                height: h,
-                rgba: rgba.clone(),
-            };
-            let mut b = Page {
-                width: w,
-                height: h,
-                rgba: rgba.clone(),
-            };
-            dilate(&mut a, passes);
-            dilate_full_scan(&mut b, passes);
-            assert_eq!(bits(&a), bits(&b), "{passes} passes");
+            assert_dilates_as_a_full_scan(w, h, &rgba, passes);
         }
+    }
+
+    /// A `w`×`h` page of `rgba` dilated by `passes` row by row and by the definition: the
+    /// same bits.
+    fn assert_dilates_as_a_full_scan(w: usize, h: usize, rgba: &[[f32; 4]], passes: u32) {
+        let page = || Page {
+            width: w,
+            height: h,
+            rgba: rgba.to_vec(),
+        };
+        let (mut a, mut b) = (page(), page());
+        dilate(&mut a, passes);
+        dilate_full_scan(&mut b, passes);
+        assert_eq!(bits(&a), bits(&b), "{w}×{h}, {passes} passes");
     }
 
     /// Pages one texel wide or tall: the shifted-row OR and the bounds of the unrolled
@@ -332,19 +334,7 @@ mod post_test {
                 }
             }
             for passes in [1, 2, 50] {
-                let mut a = Page {
-                    width: w,
-                    height: h,
-                    rgba: rgba.clone(),
-                };
-                let mut b = Page {
-                    width: w,
-                    height: h,
-                    rgba: rgba.clone(),
-                };
-                dilate(&mut a, passes);
-                dilate_full_scan(&mut b, passes);
-                assert_eq!(bits(&a), bits(&b), "{w}×{h}, {passes} passes");
+                assert_dilates_as_a_full_scan(w, h, &rgba, passes);
             }
         }
     }
