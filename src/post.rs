@@ -75,7 +75,8 @@ pub fn dilate(page: &mut Page, passes: u32) {
         let updates: Vec<Vec<(u32, [f32; 4])>> = (0..h)
             .into_par_iter()
             .map_init(
-                || vec![0u8; w],
+                // Padded to whole words of eight flags (the padding stays 0) for the scan below.
+                || vec![0u8; w.next_multiple_of(8)],
                 |near, y| {
                     let lo = y.saturating_sub(1);
                     let hi = (y + 1).min(h - 1);
@@ -138,19 +139,11 @@ pub fn dilate(page: &mut Page, passes: u32) {
                         }
                         out.push((x as u32, (acc / k as f32).truncate().extend(0.0).to_array()));
                     };
-                    let words = near.chunks_exact(8);
-                    let tail = words.remainder();
-                    for (wi, word) in words.enumerate() {
+                    for (wi, word) in near.chunks_exact(8).enumerate() {
                         let mut bits = u64::from_le_bytes(word.try_into().unwrap());
                         while bits != 0 {
                             at(wi * 8 + bits.trailing_zeros() as usize / 8);
                             bits &= bits - 1;
-                        }
-                    }
-                    let base = w - tail.len();
-                    for (x, &n) in tail.iter().enumerate() {
-                        if n != 0 {
-                            at(base + x);
                         }
                     }
                     out

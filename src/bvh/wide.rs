@@ -91,6 +91,34 @@ impl Node {
 /// 1 + 2γ₃, γₙ = nu / (1 − nu), u = 2⁻²⁴ (Ize 2013, with Pharr et al.'s γ bounds).
 const ROBUST: f32 = 1.0 + 2.0 * (3.0 * f32::EPSILON * 0.5) / (1.0 - 3.0 * f32::EPSILON * 0.5);
 
+/// A node test's entry distances (two halves of four lanes) lane by lane.
+#[inline(always)]
+fn lane_distances(d: [Vec4; 2]) -> [f32; W] {
+    let (d0, d1) = (d[0].to_array(), d[1].to_array());
+    [d0[0], d0[1], d0[2], d0[3], d1[0], d1[1], d1[2], d1[3]]
+}
+
+/// The lanes of `mask` with their `key`, least key first (ties in lane order): the first
+/// `k` entries of the array, `k` returned beside it.
+#[inline(always)]
+fn nearest_first(mut mask: u32, key: impl Fn(usize) -> f32) -> ([(f32, usize); W], usize) {
+    let mut order = [(0f32, 0usize); W];
+    let mut k = 0;
+    while mask != 0 {
+        let lane = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        let key = key(lane);
+        let mut j = k;
+        while j > 0 && order[j - 1].0 > key {
+            order[j] = order[j - 1];
+            j -= 1;
+        }
+        order[j] = (key, lane);
+        k += 1;
+    }
+    (order, k)
+}
+
 /// A leaf's triangles side by side, so one ray tests all of them in one pass of SIMD
 /// arithmetic ([`LeafRay`]): `v[k][axis]` holds, lane by lane, vertex k's coordinate along
 /// `axis`. A leaf of fewer than four repeats its last triangle in the spare lanes: a repeat can
@@ -230,6 +258,20 @@ impl LeafRay {
             || p.each_ref().map(|p| dot(p, rz)),
             self.tmax,
         )
+    }
+
+    /// The nearest of the leaf's triangles this ray meets short of `bound`: distance and index.
+    /// Lanes at or beyond the bound (and NaNs) drop out; the lowest lane at the least distance
+    /// is the one a triangle-by-triangle loop would keep.
+    #[inline(always)]
+    fn nearest(&self, l: &Leaf, bound: f32) -> Option<(f32, u32)> {
+        let d = self.distances(l);
+        let d = Vec4::select(d.cmplt(Vec4::splat(bound)), d, Vec4::INFINITY);
+        let least = d.min_element();
+        (least < bound).then(|| {
+            let lane = d.cmpeq(Vec4::splat(least)).bitmask().trailing_zeros();
+            (least, l.first + lane)
+        })
     }
 }
 
@@ -706,8 +748,7 @@ impl Wide {
                 let (m, d) = rays[r].test(n, bound[r]);
                 masks[r] = m;
                 any |= m;
-                let (d0, d1) = (d[0].to_array(), d[1].to_array());
-                let d = [d0[0], d0[1], d0[2], d0[3], d1[0], d1[1], d1[2], d1[3]];
+                let d = lane_distances(d);
                 let mut m = m;
                 while m != 0 {
                     let lane = m.trailing_zeros() as usize;
@@ -716,21 +757,7 @@ impl Wide {
                 }
             }
             // Lanes by their least entry distance, nearest first.
-            let mut order = [(0f32, 0usize); W];
-            let mut k = 0;
-            let mut m = any;
-            while m != 0 {
-                let lane = m.trailing_zeros() as usize;
-                m &= m - 1;
-                let key = near[lane].min_element();
-                let mut j = k;
-                while j > 0 && order[j - 1].0 > key {
-                    order[j] = order[j - 1];
-                    j -= 1;
-                }
-                order[j] = (key, lane);
-                k += 1;
-            }
+            let (order, k) = nearest_first(any, |lane| near[lane].min_element());
             for &(_, lane) in &order[..k] {
                 let (child, count) = (n.child[lane], n.count[lane]);
                 if count == 0 {
@@ -741,14 +768,9 @@ impl Wide {
                     if masks[r] & (1 << lane) == 0 {
                         continue;
                     }
-                    let b = bound[r];
-                    let d = leaf_rays[r].distances(l);
-                    let d = Vec4::select(d.cmplt(Vec4::splat(b)), d, Vec4::INFINITY);
-                    let least = d.min_element();
-                    if least < b {
-                        let t = d.cmpeq(Vec4::splat(least)).bitmask().trailing_zeros();
-                        bound[r] = least;
-                        best[r] = Some((least, l.first + t));
+                    if let Some(hit) = leaf_rays[r].nearest(l, bound[r]) {
+                        bound[r] = hit.0;
+                        best[r] = Some(hit);
                     }
                 }
             }
@@ -788,36 +810,16 @@ impl Wide {
         let mut bound = bound;
         let mut n = start;
         loop {
-            let (mut mask, near) = ray.test(n, bound);
-            let (n0, n1) = (near[0].to_array(), near[1].to_array());
-            let near = [n0[0], n0[1], n0[2], n0[3], n1[0], n1[1], n1[2], n1[3]];
-            let mut order = [(0f32, 0usize); W];
-            let mut k = 0;
-            while mask != 0 {
-                let lane = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                let mut j = k;
-                while j > 0 && order[j - 1].0 > near[lane] {
-                    order[j] = order[j - 1];
-                    j -= 1;
-                }
-                order[j] = (near[lane], lane);
-                k += 1;
-            }
+            let (mask, near) = ray.test(n, bound);
+            let near = lane_distances(near);
+            let (order, k) = nearest_first(mask, |lane| near[lane]);
             for &(_, lane) in &order[..k] {
                 let (child, count) = (n.child[lane], n.count[lane]);
-                if count != 0 {
-                    let l = &self.leaves[child as usize];
-                    let d = leaf_ray.distances(l);
-                    // Lanes at or beyond the bound (and NaNs) drop out; the lowest lane at the
-                    // least distance is the one a triangle-by-triangle loop would keep.
-                    let d = Vec4::select(d.cmplt(Vec4::splat(bound)), d, Vec4::INFINITY);
-                    let least = d.min_element();
-                    if least < bound {
-                        let lane = d.cmpeq(Vec4::splat(least)).bitmask().trailing_zeros();
-                        bound = least;
-                        best = Some((least, l.first + lane));
-                    }
+                if count != 0
+                    && let Some(hit) = leaf_ray.nearest(&self.leaves[child as usize], bound)
+                {
+                    bound = hit.0;
+                    best = Some(hit);
                 }
             }
             for &(t, lane) in order[..k].iter().rev() {
