@@ -94,8 +94,7 @@ fn lap(t: &mut Instant) -> f64 {
 /// Load, apply the lights sidecar and resolve settings.
 pub fn load_scene(job: &Job) -> Result<(Scene, Settings, String)> {
     // The input is read once, then hashed beside the load (each is one core's work).
-    let bytes = std::fs::read(&job.input)
-        .with_context(|| format!("{}: cannot read file", job.input.display()))?;
+    let bytes = scene::load::read(&job.input)?;
     let (sha, scene) = rayon::join(
         || sha256_hex(&bytes),
         || scene::load::load_from(&job.input, &bytes),

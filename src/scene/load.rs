@@ -35,9 +35,12 @@ const GEOMETRY_EXTENSIONS: &[&str] = &[
 ];
 
 pub fn load(path: &Path) -> Result<Scene> {
-    let name = path.display().to_string();
-    let bytes = std::fs::read(path).with_context(|| format!("{name}: cannot read file"))?;
-    load_from(path, &bytes)
+    load_from(path, &read(path)?)
+}
+
+/// A level file's bytes, for [`load_from`].
+pub fn read(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("{}: cannot read file", path.display()))
 }
 
 /// [`load`] from the file's bytes, already read (the pipeline hashes the same bytes).
