@@ -27,8 +27,9 @@ pub mod validity;
 /// returns it to the system on free, so every build faults its pages in afresh — about half of
 /// that build's time on this project's machines; mimalloc keeps freed memory for the next
 /// allocation (a batch's next bake, the next stage). Built without transparent huge pages
-/// (`no_thp`): with them a one-shot bake stalled in huge-page faults. Measured in README
-/// "Scaling". The bake's few bulk buffers ask for huge pages themselves ([`memory`]).
+/// (`no_thp`): with them a one-shot bake stalled in huge-page faults. Measured in
+/// `docs/performance-history.md`, "Scaling". The bake's few bulk buffers ask for huge pages
+/// themselves ([`memory`]).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
