@@ -222,6 +222,15 @@ pub fn prepare(job: &Job) -> Result<Prepared> {
         settings.texel_density
     );
     let plan = plan::plan(&scene);
+    if plan.simulated.is_empty() {
+        // Not an error (the atlas and the level's UVs are still wanted), but rarely meant: a
+        // level exported without its lights, or a `--lights` file forgotten.
+        scene.warnings.push(format!(
+            "nothing lights {}: it has no lights and no ambient, so every lightmap texel is \
+             black (add KHR_lights_punctual lights, extras.lumel.ambient, or --lights FILE)",
+            job.input.display()
+        ));
+    }
     timings.insert("plan".into(), lap(&mut t));
     Ok(Prepared {
         scene,

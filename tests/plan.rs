@@ -82,6 +82,38 @@ fn ambient_only_evaluates_no_lights() {
     }
 }
 
+/// No lights and no ambient: nothing is simulated, every texel is black, and the bake says so
+/// (a warning in the report, not an error: the atlas and the level's UVs are still made). The
+/// same level with ambient gets no such warning.
+#[test]
+fn an_unlit_level_bakes_black_and_says_so() {
+    let d = tmpdir("plan-unlit");
+    let mut s = SceneBuilder::default();
+    s.add(floor(1.0, 0.0));
+    s.add(boxm(Vec3::splat(-0.2), Vec3::splat(0.2)));
+    let p = d.join("unlit.gltf");
+    s.write_gltf(&p);
+    let warned = |p: &std::path::Path| {
+        let prepared = lumel::pipeline::prepare(&job(p, &d)).unwrap();
+        prepared
+            .scene
+            .warnings
+            .iter()
+            .any(|w| w.starts_with("nothing lights") && w.contains("unlit.gltf"))
+    };
+    assert!(warned(&p));
+    for r in bake_each(&job(&p, &d)) {
+        assert!(r.plan.simulated.is_empty(), "{}", r.backend);
+        assert_eq!(r.counters.light_evaluations, 0);
+        assert_eq!(r.counters.shadow_rays, 0);
+        assert!(r.texels.len() > 100);
+        assert!(r.values.iter().all(|v| *v == [0.0; 3]), "{}", r.backend);
+    }
+    s.scene_extras = Some(json!({"ambient": [0.1, 0.1, 0.1]}));
+    s.write_gltf(&p);
+    assert!(!warned(&p));
+}
+
 /// 150 range-limited point lights over a 20 × 20 m floor: each texel evaluates only the few
 /// lights that reach it, and the lightmap is the brute-force one.
 #[test]
