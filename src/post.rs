@@ -10,45 +10,61 @@ use rayon::prelude::*;
 /// Page rows a thread fills or scans as one piece of work.
 const BAND_ROWS: usize = 32;
 
-/// Pages with every covered texel set. Texels come in page and row order (raster emits them by
-/// page, row and column), so each band of a page's rows takes one run of them, and the bands are
-/// filled in parallel — a level's first page holds most of its texels. Out of that order (never
-/// from raster), each page takes its texels from the whole list, the last one at a texel winning.
+/// Pages with every covered texel set. Texels come in any order (raster emits them patch by
+/// patch of the level, not row by row): each is tagged with its band of [`BAND_ROWS`] page
+/// rows, the bands are dealt out in runs to pieces of work in parallel, and each piece scans
+/// the tags for its own bands' texels — in list order, so the last one at a texel wins. Texels
+/// off the pages (never from raster) are left out.
 pub fn build_pages(pages: u32, size: u32, texels: &[Texel], values: &[[f32; 3]]) -> Vec<Page> {
     let n = size as usize;
-    let in_order = texels.is_sorted_by_key(|t| (t.page, t.y));
-    let put = |rgba: &mut [[f32; 4]], row0: usize, t: &Texel, v: &[f32; 3]| {
-        let clean = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
-        rgba[(t.y as usize - row0) * n + t.x as usize] = [clean[0], clean[1], clean[2], 1.0];
-    };
-    (0..pages)
+    let per_page = n.div_ceil(BAND_ROWS);
+    let bands = pages as usize * per_page;
+    let tags: Vec<u32> = texels
+        .par_iter()
+        .map(|t| {
+            if t.page < pages && (t.x as usize) < n && (t.y as usize) < n {
+                (t.page as usize * per_page + t.y as usize / BAND_ROWS) as u32
+            } else {
+                u32::MAX
+            }
+        })
+        .collect();
+    // Allocated side by side: a reused allocation is zeroed by hand, 16 MB a 1024² page.
+    let mut rgba: Vec<Vec<[f32; 4]>> = (0..pages)
         .into_par_iter()
-        .map(|p| {
+        .map(|_| {
             let mut rgba = vec![[0.0f32; 4]; n * n];
             crate::memory::advise(&mut rgba);
-            if in_order {
-                let at = |page: u32, y: usize| {
-                    texels.partition_point(|t| (t.page, t.y as usize) < (page, y))
+            rgba
+        })
+        .collect();
+    // Band b of the whole list is page b / per_page's rows from (b % per_page)·BAND_ROWS.
+    let mut rows: Vec<&mut [[f32; 4]]> = rgba
+        .iter_mut()
+        .flat_map(|p| p.chunks_mut((n * BAND_ROWS).max(1)))
+        .collect();
+    // A few pieces per thread: every piece reads all the tags (a sequential scan), so few.
+    let piece = bands.div_ceil(4 * rayon::current_num_threads()).max(1);
+    rows.par_chunks_mut(piece)
+        .enumerate()
+        .for_each(|(k, mine)| {
+            let lo = k * piece;
+            for (i, &b) in tags.iter().enumerate() {
+                let Some(band) = (b as usize).checked_sub(lo).and_then(|j| mine.get_mut(j)) else {
+                    continue;
                 };
-                (rgba.par_chunks_mut(n * BAND_ROWS).enumerate()).for_each(|(b, band)| {
-                    let row0 = b * BAND_ROWS;
-                    let run = at(p, row0)..at(p, row0 + BAND_ROWS);
-                    for (t, v) in texels[run.clone()].iter().zip(&values[run]) {
-                        put(band, row0, t, v);
-                    }
-                });
-            } else {
-                for (t, v) in texels.iter().zip(values) {
-                    if t.page == p {
-                        put(&mut rgba, 0, t, v);
-                    }
-                }
+                let (t, v) = (&texels[i], &values[i]);
+                let row0 = (b as usize % per_page) * BAND_ROWS;
+                let clean = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
+                band[(t.y as usize - row0) * n + t.x as usize] =
+                    [clean[0], clean[1], clean[2], 1.0];
             }
-            Page {
-                width: n,
-                height: n,
-                rgba,
-            }
+        });
+    rgba.into_iter()
+        .map(|rgba| Page {
+            width: n,
+            height: n,
+            rgba,
         })
         .collect()
 }
@@ -332,20 +348,48 @@ mod post_test {
         }
     }
 
-    /// Banded page building (texels in row order) puts every texel where the whole-list path
-    /// (any order) does.
+    /// Pages built from texels in any order — shuffled, some listed twice with another value,
+    /// some off the page — hold what placing them one by one in list order gives.
     #[test]
-    fn banded_pages_are_the_whole_list_pages() {
+    fn pages_hold_the_texels_as_placed_one_by_one() {
         for (n, every) in [(97, 53), (300, 5)] {
-            let (texels, values) = scattered(n, every);
-            let banded = build_pages(1, n, &texels, &values);
-            let (mut t2, mut v2) = (texels.clone(), values.clone());
-            t2.reverse();
-            v2.reverse();
-            let whole = build_pages(1, n, &t2, &v2);
-            assert_eq!(bits(&banded[0]), bits(&whole[0]));
-            let covered = banded[0].rgba.iter().filter(|p| p[3] == 1.0).count();
-            assert_eq!(covered, texels.len());
+            let (mut texels, mut values) = scattered(n, every);
+            // Shuffle (a fixed hash order), then repeat every 7th texel with a new value and
+            // add texels beyond the page's edge and on a page that does not exist.
+            let mut h = 99u32;
+            for i in (1..texels.len()).rev() {
+                h = crate::lights::pcg_hash(h);
+                let j = h as usize % (i + 1);
+                texels.swap(i, j);
+                values.swap(i, j);
+            }
+            for i in (0..texels.len()).step_by(7) {
+                texels.push(texels[i]);
+                values.push([i as f32, -1.0, f32::NAN]);
+            }
+            let off = |x, y, page| Texel {
+                page,
+                x,
+                y,
+                first: 0,
+                count: 1,
+            };
+            texels.extend([off(n, 0, 0), off(0, n, 0), off(1, 1, 1)]);
+            values.extend([[7.0; 3]; 3]);
+            let mut want = vec![[0.0f32; 4]; (n * n) as usize];
+            for (t, v) in texels.iter().zip(&values) {
+                if t.page == 0 && t.x < n && t.y < n {
+                    let c = v.map(|c| if c.is_finite() { c.max(0.0) } else { 0.0 });
+                    want[(t.y * n + t.x) as usize] = [c[0], c[1], c[2], 1.0];
+                }
+            }
+            let pages = build_pages(1, n, &texels, &values);
+            let want = Page {
+                width: n as usize,
+                height: n as usize,
+                rgba: want,
+            };
+            assert_eq!(bits(&pages[0]), bits(&want));
         }
     }
 
@@ -382,7 +426,7 @@ mod post_test {
             assert_eq!(covered, 3 * 20);
         };
         check(&build_pages(4, 8, &texels, &values), &texels, &values);
-        // Out of page order (never from raster, but still right).
+        // Out of page order.
         let (mut t2, mut v2) = (texels.clone(), values.clone());
         t2.reverse();
         v2.reverse();

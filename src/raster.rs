@@ -7,6 +7,9 @@
 //! contains it. A texel only partly covered whose positions all miss still gets one sample: the
 //! point of the nearest triangle closest to the texel centre (clamped barycentrics), so every
 //! texel a chart touches has light and no sample lies outside its triangle.
+//!
+//! Texels are emitted patch by patch of the level, not row by row ([`locality_order`]): the
+//! samples every later stage walks in runs lie side by side in the world.
 
 use crate::lights::{hash_to_unit, pcg_hash};
 use crate::parallel::split_lengths;
@@ -332,7 +335,7 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     let starts = run_starts(&pairs);
     let covered = starts.len() - 1;
 
-    // Texels in chunks of CHUNK, each written straight into its slot of the result: a texel has
+    // Texels in `order` in chunks of CHUNK, each written straight into its slot of the result: a texel has
     // at most `spt` samples (one where every sub-sample misses), so chunk c's samples fit in
     // [c·CHUNK·spt, (c + 1)·CHUNK·spt); the slots are closed up afterwards (no move at all at one
     // sample per texel). Writing in place, not concatenating, spreads a fresh allocation's page
@@ -346,7 +349,8 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     crate::memory::advise(&mut samples);
     crate::memory::advise(&mut triangles);
     crate::memory::advise(&mut texels);
-    let written: Vec<(usize, Vec<Origin>)> = starts[..covered]
+    let order = locality_order(scene, atlas, &tris, &pairs, &starts);
+    let written: Vec<(usize, Vec<Origin>)> = order
         .par_chunks(CHUNK)
         .zip(samples.par_chunks_mut(CHUNK * spt))
         .zip(triangles.par_chunks_mut(CHUNK * spt))
@@ -357,8 +361,8 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
             let mut origins = Vec::new();
             // Neighbouring texels mostly sample one triangle: its surface is looked up once.
             let mut last: Option<(u32, Surface)> = None;
-            for (k, &s) in chunk.iter().enumerate() {
-                let e = starts[c * CHUNK + k + 1];
+            for (k, &(s, e)) in chunk.iter().enumerate() {
+                let (s, e) = (s as usize, e as usize);
                 let (page, x, y) = unkey(pairs[s].0);
                 let seed = texel_seed(page, x, y);
                 let cands = &pairs[s..e];
@@ -443,6 +447,147 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
         origins,
         triangles,
     }
+}
+
+/// The covered texels (indices into `starts`, the runs of `pairs`) in the order they are
+/// emitted: grouped by their first candidate triangle, the triangles along a Morton curve
+/// through their world-space centroids (a 1024³ grid over the scene's bounds, ties in
+/// triangle order), a triangle's texels in page, row and column order — along a Morton curve
+/// of their page coordinates where they are more than a light tile's worth.
+///
+/// Every later stage walks the texels in runs — validity's probes and the bake's shadow rays
+/// with a cache per run, the bake's light lists per tile of samples, a GPU workgroup's threads.
+/// In page and row order a run strings together strips of every chart a row crosses, far apart
+/// in the level; in this order it is one patch of surface, where neighbouring rays mostly
+/// meet the same triangles and see the same lights: on zdm2 at one sample per texel, light
+/// evaluations 2.83 → 1.94 M, validity and bake together ≈ 45 ms faster for ≈ 20 ms more
+/// raster, measured side by side (docs/performance-history.md, session 22). A counting sort by triangle, not a sort
+/// of the texels themselves: sorting a per-texel Morton key (710k on zdm2) cost the raster
+/// more than it saved the bake. The order depends on the atlas alone, not on the
+/// samples, so two bakes of one atlas list their texels alike whatever their samples per texel.
+fn locality_order(
+    scene: &Scene,
+    atlas: &Atlas,
+    tris: &[UvTri],
+    pairs: &[(u64, u32)],
+    starts: &[usize],
+) -> Vec<(u32, u32)> {
+    let covered = starts.len() - 1;
+    let lo = scene.bounds_min;
+    let extent = (scene.bounds_max - lo).max_element();
+    let scale = if extent.is_finite() && extent > 0.0 {
+        1023.0 / extent
+    } else {
+        0.0
+    };
+    let mut keys: Vec<u64> = tris
+        .par_iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let iu = &atlas.instances[t.atlas_instance as usize];
+            let inst = &scene.instances[iu.instance];
+            let v = iu.triangles[t.tri as usize];
+            let c = v
+                .map(|k| inst.positions[iu.vertices[k as usize].xref as usize])
+                .into_iter()
+                .sum::<Vec3>()
+                / 3.0;
+            // Saturating casts: below the grid (or NaN) is 0, beyond it 1023.
+            let cell = ((c - lo) * scale)
+                .to_array()
+                .map(|v| (v.max(0.0) as u32).min(1023));
+            (morton3(cell) << 32) | i as u64
+        })
+        .collect();
+    keys.par_sort_unstable();
+    let mut rank = vec![0u32; tris.len()];
+    for (r, &k) in keys.iter().enumerate() {
+        rank[k as u32 as usize] = r as u32;
+    }
+    // Counting sort of the texels by their triangle's rank: stable, so row order within one.
+    // The ranks are split into pieces of about equal texel counts, each piece filling its own
+    // slice of the order from one scan of every texel's rank (in parallel, no scatter shared).
+    // Each texel's triangle rank, and the Morton code of its page coordinates.
+    let texel_rank: Vec<(u32, u32)> = (0..covered)
+        .into_par_iter()
+        .map(|g| {
+            let (k, ti) = pairs[starts[g]];
+            let (_, x, y) = unkey(k);
+            (rank[ti as usize], morton2(x, y))
+        })
+        .collect();
+    let mut first = vec![0u32; tris.len() + 1];
+    for &(r, _) in &texel_rank {
+        first[r as usize + 1] += 1;
+    }
+    for r in 1..first.len() {
+        first[r] += first[r - 1];
+    }
+    let pieces = (rayon::current_num_threads() * 2)
+        .min(covered.div_ceil(1 << 14))
+        .max(1);
+    // Piece p holds ranks cuts[p]..cuts[p + 1], its texels from first[cuts[p]] on.
+    let cuts: Vec<usize> = (0..=pieces)
+        .map(|p| first.partition_point(|&f| (f as usize) < covered * p / pieces))
+        .map(|r| r.min(tris.len()))
+        .collect();
+    let mut order = vec![(0u32, 0u32); covered];
+    let lengths = cuts
+        .windows(2)
+        .map(|w| (first[w[1]] - first[w[0]]) as usize);
+    split_lengths(&mut order, lengths)
+        .into_par_iter()
+        .zip(cuts.par_windows(2))
+        .for_each(|(out, w)| {
+            let (lo, hi) = (w[0] as u32, w[1] as u32);
+            let mut next = first[w[0]..w[1]].to_vec();
+            let base = first[w[0]];
+            let mut keyed = vec![(0u32, 0u32, 0u32); out.len()];
+            for (g, &(r, m)) in texel_rank.iter().enumerate() {
+                if (lo..hi).contains(&r) {
+                    let at = &mut next[(r - lo) as usize];
+                    keyed[(*at - base) as usize] = (m, starts[g] as u32, starts[g + 1] as u32);
+                    *at += 1;
+                }
+            }
+            // A triangle of more than a tile of texels would step its width at each row's
+            // end: its texels go along a Morton curve of their page coordinates instead, block
+            // by block (unique keys: one triangle lies on one page).
+            for r in w[0]..w[1] {
+                let group = &mut keyed[(first[r] - base) as usize..(first[r + 1] - base) as usize];
+                if group.len() > crate::plan::TILE {
+                    group.sort_unstable_by_key(|k| k.0);
+                }
+            }
+            for (slot, &(_, s, e)) in out.iter_mut().zip(&keyed) {
+                *slot = (s, e);
+            }
+        });
+    order
+}
+
+/// The Morton code of two 16-bit coordinates (x in the lowest bit).
+fn morton2(x: u32, y: u32) -> u32 {
+    let spread = |v: u32| {
+        let mut v = v & 0xffff;
+        v = (v | v << 8) & 0x00ff_00ff;
+        v = (v | v << 4) & 0x0f0f_0f0f;
+        v = (v | v << 2) & 0x3333_3333;
+        (v | v << 1) & 0x5555_5555
+    };
+    spread(x) | spread(y) << 1
+}
+
+/// The 30-bit Morton code of three 10-bit coordinates (x in the lowest bit).
+fn morton3(c: [u32; 3]) -> u64 {
+    let spread = |v: u32| {
+        let mut x = u64::from(v & 0x3ff);
+        x = (x | x << 16) & 0x0300_00ff;
+        x = (x | x << 8) & 0x0300_f00f;
+        x = (x | x << 4) & 0x030c_30c3;
+        (x | x << 2) & 0x0924_9249
+    };
+    spread(c[0]) | spread(c[1]) << 1 | spread(c[2]) << 2
 }
 
 /// Where each run of equal keys in `pairs` starts, in order, then `pairs.len()`.
@@ -818,6 +963,29 @@ mod raster_test {
         for x in xs {
             assert_eq!(fract(x).to_bits(), x.fract().to_bits(), "{x}");
         }
+    }
+
+    /// Morton codes interleave the coordinates' bits, x lowest (checked bit by bit).
+    #[test]
+    fn morton_codes_interleave_bits() {
+        let naive = |c: &[u32], bits: u32| {
+            let mut m = 0u64;
+            for b in 0..bits {
+                for (axis, &v) in c.iter().enumerate() {
+                    m |= u64::from(v >> b & 1) << (b as usize * c.len() + axis);
+                }
+            }
+            m
+        };
+        let mut r = crate::lights::unit_stream(3);
+        for _ in 0..1000 {
+            let c = [0; 3].map(|_| (r() * 1024.0) as u32);
+            assert_eq!(morton3(c), naive(&c, 10), "{c:?}");
+            let (x, y) = ((r() * 65536.0) as u32, (r() * 65536.0) as u32);
+            assert_eq!(u64::from(morton2(x, y)), naive(&[x, y], 16), "{x} {y}");
+        }
+        assert_eq!(morton3([1023; 3]), (1 << 30) - 1);
+        assert_eq!(morton2(0xffff, 0xffff), u32::MAX);
     }
 
     #[test]

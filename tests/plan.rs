@@ -166,6 +166,95 @@ fn range_lights_are_culled_and_match_brute_force() {
     assert!(culled.iter().all(|r| r.counters.shadow_rays == 0));
 }
 
+/// Raster emits samples patch by patch of the level, not row by row of the atlas: every
+/// texel once, runs of samples far tighter in the world than in page and row
+/// order, and the light tiles (runs of samples) that much tighter — fewer lights listed.
+#[test]
+fn samples_come_in_patches_of_surface() {
+    let d = tmpdir("plan-patches");
+    let mut s = SceneBuilder::default();
+    s.add(floor(10.0, 0.0));
+    // Boxes spread over the floor: their charts share the atlas's rows with the floor's.
+    for i in 0..16 {
+        let c = Vec3::new(
+            -7.5 + (i % 4) as f32 * 5.0,
+            0.5,
+            -7.5 + (i / 4) as f32 * 5.0,
+        );
+        s.add(boxm(c - Vec3::splat(0.5), c + Vec3::splat(0.5)));
+    }
+    for i in 0..36 {
+        let (x, z) = ((i % 6) as f32, (i / 6) as f32);
+        let pos = Vec3::new(-8.0 + x * 3.2, 1.2, -8.0 + z * 3.2);
+        s.light(
+            json!({"type": "point", "intensity": 2.0, "range": 2.0}),
+            pos,
+            None,
+        );
+    }
+    let p = d.join("patches.gltf");
+    s.write_gltf(&p);
+    let mut j = job(&p, &d);
+    j.overrides.texel_density = Some(8.0);
+    let prep = lumel::pipeline::prepare(&j).unwrap();
+    let samples = lumel::raster::rasterize(&prep.scene, &prep.atlas, 1);
+    let texels = &samples.texels;
+    assert!(texels.len() > 10_000, "{} texels", texels.len());
+    let mut keys: Vec<(u32, u32, u32)> = texels.iter().map(|t| (t.page, t.y, t.x)).collect();
+    keys.sort_unstable();
+    keys.dedup();
+    assert_eq!(keys.len(), texels.len(), "a texel emitted twice");
+    // Each texel's samples follow the last texel's, in the texels' order.
+    let mut next = 0;
+    for t in texels {
+        assert_eq!(t.first, next);
+        next += t.count;
+    }
+    assert_eq!(next as usize, samples.samples.len());
+
+    // The mean extent (bounding-box diagonal) of a tile's run of samples.
+    let pos = |i: usize| Vec3::from(samples.samples[i].position);
+    let mean_extent = |order: &[usize]| {
+        let tiles = order.chunks(lumel::plan::TILE);
+        let n = tiles.len() as f32;
+        let sum: f32 = tiles
+            .map(|t| {
+                let lo = t.iter().map(|&i| pos(i)).fold(Vec3::INFINITY, Vec3::min);
+                let hi = t
+                    .iter()
+                    .map(|&i| pos(i))
+                    .fold(Vec3::NEG_INFINITY, Vec3::max);
+                lo.distance(hi)
+            })
+            .sum();
+        sum / n
+    };
+    let emitted: Vec<usize> = (0..samples.samples.len()).collect();
+    let mut rows = emitted.clone();
+    rows.sort_by_key(|&i| {
+        let t = &texels[samples.samples[i].texel as usize];
+        (t.page, t.y, t.x)
+    });
+    let (patch, row) = (mean_extent(&emitted), mean_extent(&rows));
+    assert!(
+        patch * 3.0 < row,
+        "tiles span {patch} m emitted, {row} m in row order"
+    );
+
+    // The light tiles over the emitted order list far fewer lights than over row order.
+    let listed = |order: &[usize]| {
+        let ordered: Vec<_> = order.iter().map(|&i| samples.samples[i]).collect();
+        lumel::plan::light_tiles(&ordered, &prep.plan.light_data, true)
+            .lights
+            .len()
+    };
+    let (patch, row) = (listed(&emitted), listed(&rows));
+    assert!(
+        patch * 3 < row * 2,
+        "tile lists hold {patch} lights emitted, {row} in row order"
+    );
+}
+
 /// Lights under the floor are below every floor sample's horizon: the tiles leave them out (far
 /// fewer evaluations), and the lightmap is the brute-force one, bit for bit on the CPU.
 #[test]
