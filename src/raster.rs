@@ -480,10 +480,30 @@ fn locality_order(
     } else {
         0.0
     };
-    let mut keys: Vec<u64> = tris
+    // Each texel's first candidate triangle and the Morton code of its page coordinates.
+    let mut texel_rank: Vec<(u32, u32)> = (0..covered)
+        .into_par_iter()
+        .map(|g| {
+            let (k, ti) = pairs[starts[g]];
+            let (_, x, y) = unkey(k);
+            (ti, morton2(x, y))
+        })
+        .collect();
+    // Only the triangles that are some texel's first candidate are ranked: on a finely
+    // tessellated level most triangles are not (622k triangles for 175k texels in the
+    // scaling benchmark), and ranking all of them cost more than the rest of the order.
+    let mut is_used = vec![false; tris.len()];
+    for &(ti, _) in &texel_rank {
+        is_used[ti as usize] = true;
+    }
+    let used: Vec<u32> = (0..tris.len() as u32)
+        .filter(|&ti| is_used[ti as usize])
+        .collect();
+    let mut keys: Vec<u64> = used
         .par_iter()
         .enumerate()
-        .map(|(i, t)| {
+        .map(|(i, &ti)| {
+            let t = &tris[ti as usize];
             let iu = &atlas.instances[t.atlas_instance as usize];
             let inst = &scene.instances[iu.instance];
             let v = iu.triangles[t.tri as usize];
@@ -500,23 +520,18 @@ fn locality_order(
         })
         .collect();
     keys.par_sort_unstable();
+    // Ranks of the used triangles (the others' entries are never read).
     let mut rank = vec![0u32; tris.len()];
     for (r, &k) in keys.iter().enumerate() {
-        rank[k as u32 as usize] = r as u32;
+        rank[used[k as u32 as usize] as usize] = r as u32;
     }
+    texel_rank
+        .par_iter_mut()
+        .for_each(|(r, _)| *r = rank[*r as usize]);
     // Counting sort of the texels by their triangle's rank: stable, so row order within one.
     // The ranks are split into pieces of about equal texel counts, each piece filling its own
     // slice of the order from one scan of every texel's rank (in parallel, no scatter shared).
-    // Each texel's triangle rank, and the Morton code of its page coordinates.
-    let texel_rank: Vec<(u32, u32)> = (0..covered)
-        .into_par_iter()
-        .map(|g| {
-            let (k, ti) = pairs[starts[g]];
-            let (_, x, y) = unkey(k);
-            (rank[ti as usize], morton2(x, y))
-        })
-        .collect();
-    let mut first = vec![0u32; tris.len() + 1];
+    let mut first = vec![0u32; used.len() + 1];
     for &(r, _) in &texel_rank {
         first[r as usize + 1] += 1;
     }
@@ -529,7 +544,7 @@ fn locality_order(
     // Piece p holds ranks cuts[p]..cuts[p + 1], its texels from first[cuts[p]] on.
     let cuts: Vec<usize> = (0..=pieces)
         .map(|p| first.partition_point(|&f| (f as usize) < covered * p / pieces))
-        .map(|r| r.min(tris.len()))
+        .map(|r| r.min(used.len()))
         .collect();
     let mut order = vec![(0u32, 0u32); covered];
     let lengths = cuts
