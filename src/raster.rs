@@ -696,8 +696,19 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
         .into_par_iter()
         .map(|b| {
             let (_, y0) = band_of(b);
-            let mut local = Vec::new();
-            for &ti in &members[start[b] as usize..start[b + 1] as usize] {
+            let members = &members[start[b] as usize..start[b + 1] as usize];
+            // Room for every texel of each triangle's box in the band (a bound on its pairs)
+            // up to one pair per texel of the band: a list seldom grows by copying, capacity
+            // it does not fill is never touched, and slivers' boxes reserve no more than that.
+            let bound: usize = members
+                .iter()
+                .map(|&ti| {
+                    let (cols, rows) = texel_box(&tris[ti as usize].uv, size);
+                    cols.len() * (rows.start.max(y0)..rows.end.min(y0 + BAND_ROWS)).len()
+                })
+                .sum();
+            let mut local = Vec::with_capacity(bound.min(band_texels));
+            for &ti in members {
                 covered_texels(&tris[ti as usize].uv, size, y0..y0 + BAND_ROWS, |x, y| {
                     local.push((key(0, x, y - y0) as u32, ti))
                 });

@@ -220,7 +220,7 @@ struct Neighbourhoods {
 const CHUNK: usize = 1024;
 
 /// One chunk's neighbourhoods; `f` counts from the chunk's first group.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct Chunk {
     /// Group `f`'s neighbours are `list[start[f]..start[f + 1]]`.
     list: Vec<u32>,
@@ -239,6 +239,18 @@ struct Chunk {
     /// samples may probe the BVH (crowded, too small to gather, or long lists) have one.
     entries: Vec<Entry>,
     entry_of: Vec<u32>,
+}
+
+impl Chunk {
+    fn clear_all(&mut self) {
+        self.list.clear();
+        self.reach.clear();
+        self.start.clear();
+        self.crowded.clear();
+        self.clear.clear();
+        self.entries.clear();
+        self.entry_of.clear();
+    }
 }
 
 /// What gathering made of one group: a list (in the caller's buffer, with each triangle's
@@ -462,8 +474,12 @@ impl Neighbourhoods {
         let chunks = boxes
             .par_chunks(CHUNK)
             .zip(groups.weight.par_chunks(CHUNK))
-            .map_init(Default::default, |(out, backs), (boxes, weights)| {
-                let mut c = Chunk::default();
+            // Each thread builds its chunks in one scratch chunk and keeps exact copies: the
+            // lists grow by doubling only in the scratch, whose memory is reused chunk after
+            // chunk, not in every chunk's fresh memory.
+            .map_init(Default::default, |(out, backs, c), (boxes, weights)| {
+                let c: &mut Chunk = c;
+                c.clear_all();
                 for (g, &weight) in boxes.iter().zip(weights) {
                     c.start.push(c.list.len() as u32);
                     let entry = match Self::group(g, weight, all, texel_size, out, backs) {
@@ -492,7 +508,7 @@ impl Neighbourhoods {
                     });
                 }
                 c.start.push(c.list.len() as u32);
-                c
+                c.clone() // each buffer allocated at its length
             })
             .collect();
         Some(Neighbourhoods { chunks })
