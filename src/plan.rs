@@ -421,7 +421,8 @@ pub fn plan(scene: &Scene) -> EffectPlan {
 }
 
 /// Per-tile light lists: tile `t` covers samples `t·TILE .. (t+1)·TILE` (raster emits samples
-/// triangle by triangle along a Morton curve, so a tile is a small patch of surface) and lists the lights that can reach it.
+/// triangle by triangle along a Morton curve, so a tile is a small patch of surface) and lists
+/// the lights that can reach it.
 pub const TILE: usize = 64;
 
 #[derive(Clone, Debug)]

@@ -335,11 +335,11 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
     let starts = run_starts(&pairs);
     let covered = starts.len() - 1;
 
-    // Texels in `order` in chunks of CHUNK, each written straight into its slot of the result: a texel has
-    // at most `spt` samples (one where every sub-sample misses), so chunk c's samples fit in
-    // [c·CHUNK·spt, (c + 1)·CHUNK·spt); the slots are closed up afterwards (no move at all at one
-    // sample per texel). Writing in place, not concatenating, spreads a fresh allocation's page
-    // faults over the cores and copies nothing.
+    // Texels in `order` in chunks of CHUNK, each written straight into its slot of the result:
+    // a texel has at most `spt` samples (one where every sub-sample misses), so chunk c's
+    // samples fit in [c·CHUNK·spt, (c + 1)·CHUNK·spt); the slots are closed up afterwards (no
+    // move at all at one sample per texel). Writing in place, not concatenating, spreads a
+    // fresh allocation's page faults over the cores and copies nothing.
     let spt = samples_per_texel.max(1) as usize;
     const CHUNK: usize = 4096;
     let mut samples: Vec<Sample> = bytemuck::zeroed_vec(covered * spt);
@@ -461,10 +461,11 @@ fn rasterize_with(scene: &Scene, atlas: &Atlas, samples_per_texel: u32, traced: 
 /// in the level; in this order it is one patch of surface, where neighbouring rays mostly
 /// meet the same triangles and see the same lights: on zdm2 at one sample per texel, light
 /// evaluations 2.83 → 1.94 M, validity and bake together ≈ 45 ms faster for ≈ 20 ms more
-/// raster, measured side by side (docs/performance-history.md, session 22). A counting sort by triangle, not a sort
-/// of the texels themselves: sorting a per-texel Morton key (710k on zdm2) cost the raster
-/// more than it saved the bake. The order depends on the atlas alone, not on the
-/// samples, so two bakes of one atlas list their texels alike whatever their samples per texel.
+/// raster, measured side by side (docs/performance-history.md, session 22). A counting sort by
+/// triangle, not a sort of the texels themselves: sorting a per-texel Morton key (710k on zdm2)
+/// cost the raster more than it saved the bake. The order depends on the atlas alone, not on
+/// the samples, so two bakes of one atlas list their texels alike whatever their samples per
+/// texel.
 fn locality_order(
     scene: &Scene,
     atlas: &Atlas,
