@@ -701,6 +701,9 @@ fn texel_pairs(tris: &[UvTri], size: u32) -> Vec<(u64, u32)> {
             // Room for every texel of each triangle's box in the band (a bound on its pairs)
             // up to one pair per texel of the band: a list seldom grows by copying, capacity
             // it does not fill is never touched, and slivers' boxes reserve no more than that.
+            // Measured alone on zdm2 (four ABBA runs): raster's own time within noise, the
+            // later validity stage 5–11 ms faster and the whole bake's CPU 20 ms less, through
+            // where the later allocations land (docs/performance-history.md, session 25).
             let bound: usize = members
                 .iter()
                 .map(|&ti| {
