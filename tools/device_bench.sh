@@ -46,8 +46,9 @@ run() {
         echo "device_bench: no $KIT/bench_backends: run 'tools/device_bench.sh prepare' first" >&2
         exit 2
     }
-    # The loader only where the machine has none (never over a system's own).
-    if ! ldconfig -p | grep -q 'libvulkan\.so\.1'; then
+    # The loader only where the machine has none (never over a system's own). grep reads all
+    # of ldconfig's list (no -q): an early exit would fail the pipe under pipefail.
+    if ! ldconfig -p | grep 'libvulkan\.so\.1' > /dev/null; then
         for f in "$KIT"/debs/*.deb; do dpkg -x "$f" /; done
         ldconfig
     fi
