@@ -19,9 +19,13 @@ cd "$(dirname "$0")/.."
 KIT=.device
 
 prepare() {
-    local level=${LEVEL:-../shared/scenes/zdm2/zdm2.glb}
-    local lights=${LIGHTS:-../shared/scenes/zdm2/zdm2_lights.json}
-    [ -z "${LEVEL:-}" ] || lights=${LIGHTS:-none}
+    # zdm2 with its rig by default; a level named by LEVEL has no lights file unless LIGHTS says.
+    local level=${LEVEL:-../shared/scenes/zdm2/zdm2.glb} lights
+    if [ -n "${LEVEL:-}" ]; then
+        lights=${LIGHTS:-none}
+    else
+        lights=${LIGHTS:-../shared/scenes/zdm2/zdm2_lights.json}
+    fi
     cargo build --release --example bench_backends
     rm -rf "$KIT"
     mkdir -p "$KIT/debs" "$KIT/level"

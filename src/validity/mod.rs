@@ -242,14 +242,25 @@ struct Chunk {
 }
 
 impl Chunk {
+    /// Empty every list, keeping its capacity. Destructured, so a field added later cannot be
+    /// left holding the previous chunk's entries.
     fn clear_all(&mut self) {
-        self.list.clear();
-        self.reach.clear();
-        self.start.clear();
-        self.crowded.clear();
-        self.clear.clear();
-        self.entries.clear();
-        self.entry_of.clear();
+        let Chunk {
+            list,
+            reach,
+            start,
+            crowded,
+            clear,
+            entries,
+            entry_of,
+        } = self;
+        list.clear();
+        reach.clear();
+        start.clear();
+        crowded.clear();
+        clear.clear();
+        entries.clear();
+        entry_of.clear();
     }
 }
 
