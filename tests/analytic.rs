@@ -347,6 +347,82 @@ fn mirrored_instance_is_lit_like_its_mirror_image() {
     }
 }
 
+/// One mesh placed three times — moved, turned a quarter turn, mirrored — is charted once and
+/// its charts copied (the report counts them); every copy still gets texels of its own, each
+/// lit exactly, and the three, placed symmetrically about the light, get the same light.
+#[test]
+fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
+    let d = tmpdir("copies");
+    let mut s = SceneBuilder::default();
+    let m = s.mesh(subdivide(floor(1.0, 0.0), 12));
+    s.node(m, json!({"translation": [-3.0, 0.0, 0.0]}));
+    let quarter = glam::Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
+    s.node(
+        m,
+        json!({"translation": [0.0, 0.0, 3.0], "rotation": quarter.to_array()}),
+    );
+    s.node(
+        m,
+        json!({"translation": [3.0, 0.0, 0.0], "scale": [-1.0, 1.0, 1.0]}),
+    );
+    let lp = Vec3::new(0.0, 1.5, 0.0);
+    s.light(json!({"type": "point", "intensity": 10.0}), lp, None);
+    let path = d.join("copies.gltf");
+    s.write_gltf(&path);
+    let mut j = job(&path, &d);
+    j.overrides.texel_density = Some(24.0);
+    for r in bake_each(&j) {
+        let mut sum = [(0.0f64, 0usize); 3];
+        for (t, v) in r.texels.iter().zip(&r.values) {
+            let p = Vec3::from(sample_of(&r, t).position);
+            let e = point_over_plane(10.0, lp, p);
+            assert!(
+                rel(v[0], e) < 1e-4,
+                "{}: {} against {e} at {p}",
+                r.backend,
+                v[0]
+            );
+            let copy = if p.x < -1.5 {
+                0
+            } else if p.x > 1.5 {
+                2
+            } else {
+                1
+            };
+            sum[copy].0 += v[0] as f64;
+            sum[copy].1 += 1;
+        }
+        // 48 × 48 texels of floor each (a copy's charts cover a few more at their edges).
+        for (total, n) in sum {
+            assert!((2304..2304 * 5 / 4).contains(&n), "{}: {sum:?}", r.backend);
+            let (mean, first) = (total / n as f64, sum[0].0 / sum[0].1 as f64);
+            assert!(
+                (mean - first).abs() / first < 0.02,
+                "{}: {sum:?}",
+                r.backend
+            );
+        }
+    }
+    // The command line's report says the three share one layout.
+    let out = d.join("out");
+    let status = std::process::Command::new(lumel_bin())
+        .args([
+            "bake",
+            path.to_str().unwrap(),
+            "--texel-density",
+            "24",
+            "-o",
+        ])
+        .arg(&out)
+        .args(["--backend", "cpu", "--force", "--quiet"])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("copies.bake.json")).unwrap()).unwrap();
+    assert_eq!(report["stats"]["instances_sharing_charts"], 3);
+}
+
 /// Strip and fan primitives bake the same floor as a triangle list.
 #[test]
 fn strip_and_fan_primitives() {

@@ -2,8 +2,8 @@
 //! (baked geometry, per-node densities, density, page size, padding, kept UVs, lumel version),
 //! so a lights- or samples-only change skips xatlas — as Godot commits its unwrap caches.
 //!
-//! Format (little-endian): magic `LUMELUV1`, 64-byte hex key, page_size, pages, texel_density,
-//! instance count, then per instance: index, vertex count, (xref, page, u, v) per vertex,
+//! Format (little-endian): magic `LUMELUV2`, 64-byte hex key, page_size, pages, texel_density,
+//! instances with shared charts, instance count, then per instance: index, vertex count, (xref, page, u, v) per vertex,
 //! triangle count, (a, b, c, face) per triangle.
 
 use super::{Atlas, InstanceUv, UnwrapOptions, UvVertex};
@@ -12,7 +12,7 @@ use glam::Vec2;
 use sha2::Digest;
 use xxhash_rust::xxh3::xxh3_128;
 
-const MAGIC: &[u8; 8] = b"LUMELUV1";
+const MAGIC: &[u8; 8] = b"LUMELUV2";
 
 /// The key of an unwrap: changes whenever anything the unwrap reads changes.
 pub fn key(scene: &Scene, opts: &UnwrapOptions) -> String {
@@ -58,6 +58,7 @@ pub fn encode(atlas: &Atlas, key: &str) -> Vec<u8> {
     u(&mut out, atlas.page_size);
     u(&mut out, atlas.pages);
     out.extend_from_slice(&atlas.texel_density.to_le_bytes());
+    u(&mut out, atlas.shared_charts);
     u(&mut out, atlas.instances.len() as u32);
     for iu in &atlas.instances {
         u(&mut out, iu.instance as u32);
@@ -88,6 +89,7 @@ pub fn decode(bytes: &[u8], key: &str, scene: &Scene) -> Option<Atlas> {
     let page_size = r.u32()?;
     let pages = r.u32()?;
     let texel_density = f32::from_bits(r.u32()?);
+    let shared_charts = r.u32()?;
     let n = r.u32()? as usize;
     let mut instances = Vec::with_capacity(n.min(scene.instances.len()));
     for _ in 0..n {
@@ -138,6 +140,7 @@ pub fn decode(bytes: &[u8], key: &str, scene: &Scene) -> Option<Atlas> {
         pages,
         instances,
         texel_density,
+        shared_charts,
     })
 }
 

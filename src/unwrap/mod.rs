@@ -6,6 +6,7 @@
 //! centre of texel (i, j) at (i + ½, j + ½) — glTF's convention once divided by the page size.
 
 pub mod cache;
+mod instanced;
 mod xatlas_shim;
 
 use crate::scene::Scene;
@@ -40,6 +41,8 @@ pub struct Atlas {
     pub instances: Vec<InstanceUv>,
     /// Texels per metre actually used for the packing.
     pub texel_density: f32,
+    /// Instances whose charts are one shared layout's, moved (`instanced.rs`).
+    pub shared_charts: u32,
 }
 
 pub struct UnwrapOptions {
@@ -52,11 +55,42 @@ pub struct UnwrapOptions {
 const PACK_ATTEMPTS: i32 = 256;
 
 /// Everything in the unwrap's policy that changes its result, for the cache key.
-pub(crate) const POLICY: [u64; 3] = [
+pub(crate) const POLICY: [u64; 4] = [
     PACK_ATTEMPTS as u64,
     GROUP_TRIANGLES as u64,
     GROUP_MIN_PAGES.to_bits(),
+    instanced::MIN_TRIANGLES as u64,
 ];
+
+/// What one xatlas mesh of an atlas stands for: an instance charted by xatlas, or a copy of a
+/// shape whose charts are shared (`instanced.rs`), entering as the proxy rectangles of
+/// `layouts[layout]`.
+#[derive(Clone, Copy, Debug)]
+enum Item {
+    Charted(usize),
+    Proxy { instance: usize, layout: usize },
+}
+
+impl Item {
+    fn instance(self) -> usize {
+        match self {
+            Item::Charted(i) | Item::Proxy { instance: i, .. } => i,
+        }
+    }
+
+    /// Triangles xatlas charts for it.
+    fn weight(self, scene: &Scene, layouts: &[Option<instanced::Layout>]) -> usize {
+        match self {
+            Item::Charted(i) => scene.instances[i].triangles.len(),
+            Item::Proxy { layout, .. } => layouts[layout].as_ref().map_or(0, |l| 2 * l.rects.len()),
+        }
+    }
+}
+
+/// Charts bigger than this (texels a side) are scaled down to fit a page rather than dropped.
+fn max_chart_size(opts: &UnwrapOptions) -> u32 {
+    opts.page_size.saturating_sub(2 * opts.padding + 4).max(8)
+}
 
 pub fn unwrap(scene: &Scene, opts: &UnwrapOptions, warnings: &mut Vec<String>) -> Result<Atlas> {
     unwrap_grouped(scene, opts, warnings, GROUP_TRIANGLES, GROUP_MIN_PAGES)
@@ -82,30 +116,105 @@ fn unwrap_grouped(
             pages: 0,
             instances: Vec::new(),
             texel_density: opts.texel_density,
+            shared_charts: 0,
         });
     }
     xatlas_shim::silence();
     xatlas_shim::use_mimalloc();
+    use rayon::prelude::*;
+    // Shapes placed more than once are charted once, alone, each on its share of the threads
+    // (`instanced.rs`); a shape whose charts cannot be moved as rectangles is charted per copy.
+    let classes = instanced::classes(scene, &baked, opts.texel_density);
+    let class_threads = rayon::current_num_threads().div_ceil(classes.len().max(1));
+    let layouts: Vec<Option<instanced::Layout>> = classes
+        .par_iter()
+        .map(|c| {
+            let mut u = unwrap_group(scene, &[Item::Charted(c[0])], &[], opts, class_threads)?;
+            let (uv, charts) = (u.uvs.pop(), u.charts.pop());
+            let (uv, charts) = (uv.expect("one mesh in"), charts.expect("one mesh in"));
+            Ok(instanced::layout(
+                uv,
+                &charts,
+                u.unpacked,
+                max_chart_size(opts),
+            ))
+        })
+        .collect::<Result<_>>()?;
+    let mut shared = vec![None; scene.instances.len()];
+    for (l, c) in classes.iter().enumerate() {
+        if layouts[l].is_some() {
+            for &i in c {
+                shared[i] = Some(l);
+            }
+        }
+    }
+    let items: Vec<Item> = baked
+        .iter()
+        .map(|&i| match shared[i] {
+            Some(layout) => Item::Proxy {
+                instance: i,
+                layout,
+            },
+            None => Item::Charted(i),
+        })
+        .collect();
+    let copies = items
+        .iter()
+        .filter(|i| matches!(i, Item::Proxy { .. }))
+        .count();
+    if copies > 0 {
+        log::debug!(
+            "unwrap: {copies} instances share the charts of {} shapes",
+            layouts.iter().flatten().count()
+        );
+    }
     // Big levels unwrap in groups of whole instances, one xatlas atlas per group on its own
     // thread; each group's pages follow the previous group's. Groups depend only on the level,
     // so the layout is the same on any number of threads. Small levels, and levels whose texels
     // fill only a few pages, are one group, as before. Within an atlas xatlas charts and
     // parameterises its chart groups on threads of its own (its mesh setup and packing stay
     // serial: third_party/xatlas-rs/PATCHES.md); the atlases share the cores.
-    let groups = groups_of(scene, &baked, opts, group_triangles, group_min_pages);
+    let groups = groups_of(
+        scene,
+        &items,
+        &layouts,
+        opts,
+        group_triangles,
+        group_min_pages,
+    );
     let threads = rayon::current_num_threads().div_ceil(groups.len());
-    let parts: Vec<Result<(Vec<InstanceUv>, u32, usize)>> = {
-        use rayon::prelude::*;
-        groups
-            .par_iter()
-            .map(|g| unwrap_group(scene, g, opts, threads))
-            .collect()
-    };
+    let mut parts: Vec<Result<Unwrapped>> = groups
+        .par_iter()
+        .map(|g| unwrap_group(scene, g, &layouts, opts, threads))
+        .collect();
+    // Copies whose proxy xatlas did not place rigidly (not seen, but xatlas is not ours) are
+    // charted themselves, in an atlas of their own after the others.
+    let misplaced: Vec<Item> = parts
+        .iter()
+        .flatten()
+        .flat_map(|p| p.misplaced.iter().map(|&i| Item::Charted(i)))
+        .collect();
+    let misplaced_count = misplaced.len();
+    if !misplaced.is_empty() {
+        log::debug!("unwrap: {} copies charted after all", misplaced.len());
+        parts.push(unwrap_group(
+            scene,
+            &misplaced,
+            &layouts,
+            opts,
+            rayon::current_num_threads(),
+        ));
+    }
     let mut out = Vec::new();
     let mut pages = 0u32;
     let mut unpacked = 0usize;
     for part in parts {
-        let (mut inst, p, u) = part?;
+        let Unwrapped {
+            uvs: mut inst,
+            pages: p,
+            unpacked: u,
+            ..
+        } = part?;
         for iu in &mut inst {
             for v in &mut iu.vertices {
                 if v.page != u32::MAX {
@@ -117,6 +226,8 @@ fn unwrap_grouped(
         pages += p;
         unpacked += u;
     }
+    // In instance order, as the groups (runs of `baked`) gave them before any was charted late.
+    out.sort_by_key(|iu| iu.instance);
     let placed: usize = out.iter().map(|i| i.triangles.len()).sum();
     if placed == 0 && unpacked > 0 {
         bail!(
@@ -133,6 +244,7 @@ fn unwrap_grouped(
         pages,
         instances: out,
         texel_density: opts.texel_density,
+        shared_charts: (copies - misplaced_count) as u32,
     })
 }
 
@@ -142,20 +254,18 @@ const GROUP_TRIANGLES: usize = 150_000;
 /// than a few pages would leave a mostly empty page behind (texture memory in the game).
 const GROUP_MIN_PAGES: f64 = 2.0;
 
-/// Consecutive runs of `baked` instances with about equal triangle counts: one run, unless the
-/// level has more than `group_triangles` triangles *and* texels for `min_pages` pages per run
-/// (an instance larger than a run is a run of its own).
+/// Consecutive runs of `items` with about equal triangle counts (those xatlas charts): one run,
+/// unless the level has more than `group_triangles` of them *and* texels for `min_pages` pages
+/// per run (an instance larger than a run is a run of its own).
 fn groups_of(
     scene: &Scene,
-    baked: &[usize],
+    items: &[Item],
+    layouts: &[Option<instanced::Layout>],
     opts: &UnwrapOptions,
     group_triangles: usize,
     min_pages: f64,
-) -> Vec<Vec<usize>> {
-    let total: usize = baked
-        .iter()
-        .map(|&i| scene.instances[i].triangles.len())
-        .sum();
+) -> Vec<Vec<Item>> {
+    let total: usize = items.iter().map(|i| i.weight(scene, layouts)).sum();
     // `baked` is every instance that gets a lightmap, as `baked_area` counts them.
     let d = opts.texel_density as f64;
     let texels = scene.baked_area(opts.texel_density) * d * d;
@@ -164,13 +274,13 @@ fn groups_of(
         .div_ceil(group_triangles)
         .min(by_pages.clamp(1.0, 1e9) as usize);
     if n <= 1 {
-        return vec![baked.to_vec()];
+        return vec![items.to_vec()];
     }
     let per = total.div_ceil(n);
     let mut groups = vec![Vec::new()];
     let mut size = 0;
-    for &i in baked {
-        let t = scene.instances[i].triangles.len();
+    for &i in items {
+        let t = i.weight(scene, layouts);
         if size > 0 && size + t > per {
             groups.push(Vec::new());
             size = 0;
@@ -181,19 +291,41 @@ fn groups_of(
     groups
 }
 
-/// One xatlas atlas over `group`'s instances, on `threads` threads: their unwraps, the pages
-/// used, and how many triangles xatlas could not place.
+/// One atlas's result.
+struct Unwrapped {
+    uvs: Vec<InstanceUv>,
+    /// For each of `uvs`, xatlas's chart of each vertex (`u32::MAX`: none).
+    charts: Vec<Vec<u32>>,
+    pages: u32,
+    /// Triangles xatlas could not place.
+    unpacked: usize,
+    /// Copies whose proxy xatlas did not place rigidly (left out of `uvs`).
+    misplaced: Vec<usize>,
+}
+
+/// One xatlas atlas over `group`, on `threads` threads (proxies stand for the shared charts in
+/// `layouts`).
 fn unwrap_group(
     scene: &Scene,
-    group: &[usize],
+    group: &[Item],
+    layouts: &[Option<instanced::Layout>],
     opts: &UnwrapOptions,
     threads: usize,
-) -> Result<(Vec<InstanceUv>, u32, usize)> {
+) -> Result<Unwrapped> {
     let mut atlas = xatlas_rs::Xatlas::new();
     // Keep the per-mesh buffers alive until Generate has copied them.
     let mut keep = Vec::new();
     let mut used_vertices: Vec<Vec<u32>> = Vec::new();
-    for &i in group {
+    for &item in group {
+        let i = match item {
+            Item::Charted(i) => i,
+            Item::Proxy { layout, .. } => {
+                let l = layouts[layout].as_ref().expect("proxies only for blocks");
+                keep.push(instanced::proxy(l));
+                used_vertices.push(Vec::new());
+                continue;
+            }
+        };
         let inst = &scene.instances[i];
         // xatlas sees geometry in texel units (1 unit = 1 texel, a node's own density
         // included): its fixed epsilons (1e-4 for welding colocal vertices, FLT_EPSILON for
@@ -259,8 +391,7 @@ fn unwrap_group(
     let pack = xatlas_rs::PackOptions {
         texels_per_unit: 1.0,
         resolution: opts.page_size,
-        // Charts bigger than a page are scaled down to fit rather than dropped.
-        max_chart_size: opts.page_size.saturating_sub(2 * opts.padding + 4).max(8),
+        max_chart_size: max_chart_size(opts),
         conservative: true,
         padding: opts.padding,
         // Random placements tried per chart. xatlas's default 4096 made packing 3/4 of zdm2's
@@ -293,9 +424,25 @@ fn unwrap_group(
         );
     }
     let mut out = Vec::new();
+    let mut charts = Vec::new();
     let mut pages = 0u32;
     let mut unpacked = 0usize;
-    for ((m, &i), used) in meshes.iter().zip(group).zip(&used_vertices) {
+    let mut misplaced = Vec::new();
+    for ((m, &item), used) in meshes.iter().zip(group).zip(&used_vertices) {
+        if let Item::Proxy { instance, layout } = item {
+            let l = layouts[layout].as_ref().expect("proxies only for blocks");
+            let triangles = &scene.instances[instance].triangles;
+            match place_proxy(m, l, instance, triangles, opts) {
+                Some(iu) => {
+                    pages = iu.vertices.iter().fold(pages, |p, v| p.max(v.page + 1));
+                    charts.push(Vec::new());
+                    out.push(iu);
+                }
+                None => misplaced.push(instance),
+            }
+            continue;
+        }
+        let i = item.instance();
         let inst = &scene.instances[i];
         if m.indices.len() != inst.triangles.len() * 3 {
             bail!(
@@ -337,6 +484,15 @@ fn unwrap_group(
                 unpacked += 1;
             }
         }
+        let mut chart = vec![u32::MAX; vertices.len()];
+        for (c, ch) in m.charts.iter().enumerate() {
+            for &k in ch.indices {
+                if let Some(x) = chart.get_mut(k as usize) {
+                    *x = c as u32;
+                }
+            }
+        }
+        charts.push(chart);
         out.push(InstanceUv {
             instance: i,
             vertices,
@@ -344,7 +500,42 @@ fn unwrap_group(
             faces,
         });
     }
-    Ok((out, pages, unpacked))
+    Ok(Unwrapped {
+        uvs: out,
+        charts,
+        pages,
+        unpacked,
+        misplaced,
+    })
+}
+
+/// A copy's unwrap from xatlas's output for its proxy: each rectangle's two triangles on one
+/// page, each rectangle moved rigidly; the charts clamped to the page (rounding in the move is
+/// ~1e-5 texel).
+fn place_proxy(
+    m: &xatlas_rs::Mesh,
+    l: &instanced::Layout,
+    instance: usize,
+    triangles: &[[u32; 3]],
+    opts: &UnwrapOptions,
+) -> Option<InstanceUv> {
+    let mut corners = vec![None; 4 * l.rects.len()];
+    let mut pages = vec![None; l.rects.len()];
+    for &k in m.indices {
+        let v = m.vertices.get(k as usize)?;
+        let page = pages.get_mut(v.xref as usize / 4)?;
+        if v.atlas_index == u32::MAX || *page.get_or_insert(v.atlas_index) != v.atlas_index {
+            return None;
+        }
+        corners[v.xref as usize] = Some(Vec2::new(v.uv[0], v.uv[1]));
+    }
+    let corners: Vec<Vec2> = corners.into_iter().collect::<Option<_>>()?;
+    let pages: Vec<u32> = pages.into_iter().collect::<Option<_>>()?;
+    let mut iu = instanced::place(l, instance, triangles, &corners, &pages)?;
+    for v in &mut iu.vertices {
+        v.uv = v.uv.clamp(Vec2::ZERO, Vec2::splat(opts.page_size as f32));
+    }
+    Some(iu)
 }
 
 fn keep_uvs(scene: &Scene, opts: &UnwrapOptions) -> Result<Atlas> {
@@ -381,6 +572,7 @@ fn keep_uvs(scene: &Scene, opts: &UnwrapOptions) -> Result<Atlas> {
         pages: if out.is_empty() { 0 } else { 1 },
         instances: out,
         texel_density: opts.texel_density,
+        shared_charts: 0,
     })
 }
 
@@ -405,8 +597,8 @@ mod unwrap_test {
     #[test]
     fn grouped_unwraps_stack_pages_without_sharing_texels() {
         let scene = arena();
-        let baked: Vec<usize> = (0..scene.instances.len()).collect();
-        let groups = groups_of(&scene, &baked, &opts(), 100, 0.0);
+        let baked: Vec<Item> = (0..scene.instances.len()).map(Item::Charted).collect();
+        let groups = groups_of(&scene, &baked, &[], &opts(), 100, 0.0);
         assert!(
             groups.len() >= 2,
             "the case needs several groups: {groups:?}"
@@ -425,11 +617,11 @@ mod unwrap_test {
             assert!(o.iter().all(|x| x.instance == o[0].instance), "texel {t:?}");
         }
         // Groups of different instances use disjoint pages.
-        let pages_of = |g: &[usize]| -> std::collections::BTreeSet<u32> {
+        let pages_of = |g: &[Item]| -> std::collections::BTreeSet<u32> {
             split
                 .instances
                 .iter()
-                .filter(|iu| g.contains(&iu.instance))
+                .filter(|iu| g.iter().any(|i| i.instance() == iu.instance))
                 .flat_map(|iu| iu.triangles.iter().map(|t| iu.vertices[t[0] as usize].page))
                 .collect()
         };
@@ -460,10 +652,11 @@ mod unwrap_test {
     #[test]
     fn xatlas_threads_do_not_change_the_atlas() {
         let scene = arena();
-        let all: Vec<usize> = (0..scene.instances.len()).collect();
+        let all: Vec<Item> = (0..scene.instances.len()).map(Item::Charted).collect();
         let flat = |threads| -> Vec<(u32, u32, u32, u32)> {
-            let (inst, _, _) = unwrap_group(&scene, &all, &opts(), threads).unwrap();
-            inst.iter()
+            let u = unwrap_group(&scene, &all, &[], &opts(), threads).unwrap();
+            u.uvs
+                .iter()
                 .flat_map(|iu| {
                     iu.vertices
                         .iter()
@@ -484,10 +677,13 @@ mod unwrap_test {
     #[test]
     fn small_levels_and_sparse_levels_are_one_group() {
         let scene = arena();
-        let baked: Vec<usize> = (0..scene.instances.len()).collect();
+        let baked: Vec<Item> = (0..scene.instances.len()).map(Item::Charted).collect();
         // Under the triangle threshold.
-        assert_eq!(groups_of(&scene, &baked, &opts(), 1_000_000, 0.0).len(), 1);
+        assert_eq!(
+            groups_of(&scene, &baked, &[], &opts(), 1_000_000, 0.0).len(),
+            1
+        );
         // Over it, but with texels for well under two pages per group.
-        assert_eq!(groups_of(&scene, &baked, &opts(), 100, 1e6).len(), 1);
+        assert_eq!(groups_of(&scene, &baked, &[], &opts(), 100, 1e6).len(), 1);
     }
 }
