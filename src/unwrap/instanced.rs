@@ -28,6 +28,9 @@ pub(super) const MIN_TRIANGLES: usize = 256;
 const REL: f64 = 1e-4;
 const ABS: f64 = 1e-3;
 
+/// Width of a row of a proxy's rectangles, in texels.
+const PROXY_ROW: u32 = 2048;
+
 /// One shape's charts, unwrapped alone, each in a rectangle of whole texels: every vertex in
 /// its chart's rectangle's coordinates (the corner at the origin, within `[0, w] × [0, h]`).
 #[derive(Debug)]
@@ -198,20 +201,25 @@ pub(super) fn layout(
     Some(Layout { rects, chart, uv })
 }
 
-/// The proxy xatlas packs for one copy: each chart's rectangle, in the plane z = 0 side by side
-/// with gaps (so xatlas neither welds nor joins them), as (positions, normals, indices) in
+/// The proxy xatlas packs for one copy: each chart's rectangle, in the plane z = 0 with gaps
+/// between them (so xatlas neither welds nor joins them), as (positions, normals, indices) in
 /// texel units. Rectangle r's corners are vertices 4r … 4r + 3 in the order (0, 0), (w, 0),
-/// (w, h), (0, h) of its own frame; its triangles are 2r and 2r + 1.
+/// (w, h), (0, h) of its own frame; its triangles are 2r and 2r + 1. The rectangles are laid in
+/// rows of at most [`PROXY_ROW`] texels, so the coordinates stay small (xatlas computes in f32).
 pub(super) fn proxy(l: &Layout) -> (Vec<f32>, Vec<f32>, Vec<u32>) {
     let mut pos = Vec::with_capacity(l.rects.len() * 12);
     let mut idx = Vec::with_capacity(l.rects.len() * 6);
-    let mut x = 0.0f32;
+    let (mut x, mut y, mut row_h) = (0u32, 0u32, 0u32);
     for (r, &[w, h]) in l.rects.iter().enumerate() {
-        let (w, h) = (w as f32, h as f32);
-        pos.extend_from_slice(&[x, 0.0, 0.0, x + w, 0.0, 0.0, x + w, h, 0.0, x, h, 0.0]);
+        if x > 0 && x + w > PROXY_ROW {
+            (x, y, row_h) = (0, y + row_h + 2, 0);
+        }
+        let [x0, y0, x1, y1] = [x, y, x + w, y + h].map(|v| v as f32);
+        pos.extend_from_slice(&[x0, y0, 0.0, x1, y0, 0.0, x1, y1, 0.0, x0, y1, 0.0]);
         let b = 4 * r as u32;
         idx.extend_from_slice(&[b, b + 1, b + 2, b, b + 2, b + 3]);
-        x += w + 2.0;
+        x += w + 2;
+        row_h = row_h.max(h);
     }
     let nrm = [0.0, 0.0, 1.0].repeat(4 * l.rects.len());
     (pos, nrm, idx)
@@ -424,6 +432,28 @@ mod instanced_test {
                 11.0, 0.0, 0.0, 15.0, 0.0, 0.0, 15.0, 2.0, 0.0, 11.0, 2.0, 0.0
             ]
         );
+        // Many charts: rows, every rectangle apart from every other and of its own size.
+        let many = Layout {
+            rects: (0..500).map(|k| [7 + k % 13, 3 + k % 5]).collect(),
+            chart: vec![],
+            uv: l.uv.clone(),
+        };
+        let (pos, _, _) = proxy(&many);
+        let boxes: Vec<[f32; 4]> = pos
+            .chunks_exact(12)
+            .map(|q| [q[0], q[1], q[6], q[7]])
+            .collect();
+        for (k, b) in boxes.iter().enumerate() {
+            assert_eq!([b[2] - b[0], b[3] - b[1]], many.rects[k].map(|v| v as f32));
+            assert!(b[2] <= PROXY_ROW as f32 && b[3] < 200.0, "{b:?}");
+            for c in &boxes[..k] {
+                let apart = b[0] >= c[2] + 2.0
+                    || c[0] >= b[2] + 2.0
+                    || b[1] >= c[3] + 2.0
+                    || c[1] >= b[3] + 2.0;
+                assert!(apart, "{b:?} touches {c:?}");
+            }
+        }
     }
 
     #[test]
