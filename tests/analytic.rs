@@ -403,24 +403,10 @@ fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
             );
         }
     }
-    // The command line's report says the three share one layout.
-    let out = d.join("out");
-    let status = std::process::Command::new(lumel_bin())
-        .args([
-            "bake",
-            path.to_str().unwrap(),
-            "--texel-density",
-            "24",
-            "-o",
-        ])
-        .arg(&out)
-        .args(["--backend", "cpu", "--force", "--quiet"])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("copies.bake.json")).unwrap()).unwrap();
-    assert_eq!(report["stats"]["instances_sharing_charts"], 3);
+    // The bake's report says the three share one layout.
+    j.out_dir = d.join("out");
+    let report = lumel::pipeline::run(&j).unwrap();
+    assert_eq!(report.stats.instances_sharing_charts, 3);
 }
 
 /// Strip and fan primitives bake the same floor as a triangle list.

@@ -20,7 +20,7 @@ use glam::{DVec2, Vec2};
 use std::collections::BTreeMap;
 
 /// Shapes smaller than this are charted per copy: xatlas charts them in milliseconds, and its
-/// packing of their charts one by one is tighter than rectangles around whole copies.
+/// packing of their charts one by one is tighter than rectangles around the charts.
 pub(super) const MIN_TRIANGLES: usize = 256;
 
 /// Tolerance on congruence, relative to the shape's size and absolute (texels): a vertex may sit
@@ -294,7 +294,7 @@ mod instanced_test {
     use glam::{Mat3, Vec3};
 
     /// A bumpy n × n grid over the unit square: 2n² triangles, no two alike, several charts.
-    pub(crate) fn grid(n: u32) -> MeshInstance {
+    fn grid(n: u32) -> MeshInstance {
         let mut positions = Vec::new();
         for j in 0..=n {
             for i in 0..=n {
@@ -326,7 +326,7 @@ mod instanced_test {
         }
     }
 
-    pub(crate) fn moved(m: &MeshInstance, f: impl Fn(Vec3) -> Vec3) -> MeshInstance {
+    fn moved(m: &MeshInstance, f: impl Fn(Vec3) -> Vec3) -> MeshInstance {
         MeshInstance {
             positions: m.positions.iter().map(|&p| f(p)).collect(),
             ..m.clone()

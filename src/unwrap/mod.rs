@@ -82,7 +82,10 @@ impl Item {
     fn weight(self, scene: &Scene, layouts: &[Option<instanced::Layout>]) -> usize {
         match self {
             Item::Charted(i) => scene.instances[i].triangles.len(),
-            Item::Proxy { layout, .. } => layouts[layout].as_ref().map_or(0, |l| 2 * l.rects.len()),
+            Item::Proxy { layout, .. } => {
+                let l = layouts[layout].as_ref();
+                2 * l.expect("a proxy's shape has a layout").rects.len()
+            }
         }
     }
 }
@@ -129,7 +132,8 @@ fn unwrap_grouped(
     let layouts: Vec<Option<instanced::Layout>> = classes
         .par_iter()
         .map(|c| {
-            let mut u = unwrap_group(scene, &[Item::Charted(c[0])], &[], opts, class_threads)?;
+            let one = [Item::Charted(c[0])];
+            let mut u = unwrap_group(scene, &one, &[], opts, class_threads, true)?;
             let (uv, charts) = (u.uvs.pop(), u.charts.pop());
             let (uv, charts) = (uv.expect("one mesh in"), charts.expect("one mesh in"));
             Ok(instanced::layout(
@@ -185,7 +189,7 @@ fn unwrap_grouped(
     let threads = rayon::current_num_threads().div_ceil(groups.len());
     let mut parts: Vec<Result<Unwrapped>> = groups
         .par_iter()
-        .map(|g| unwrap_group(scene, g, &layouts, opts, threads))
+        .map(|g| unwrap_group(scene, g, &layouts, opts, threads, false))
         .collect();
     // Copies whose proxy xatlas did not place rigidly (not seen, but xatlas is not ours) are
     // charted themselves, in an atlas of their own after the others.
@@ -203,6 +207,7 @@ fn unwrap_grouped(
             &layouts,
             opts,
             rayon::current_num_threads(),
+            false,
         ));
     }
     let mut out = Vec::new();
@@ -294,7 +299,8 @@ fn groups_of(
 /// One atlas's result.
 struct Unwrapped {
     uvs: Vec<InstanceUv>,
-    /// For each of `uvs`, xatlas's chart of each vertex (`u32::MAX`: none).
+    /// With `charts` asked for: for each of `uvs`, xatlas's chart of each vertex (`u32::MAX`:
+    /// none). Only a shape's own unwrap needs them (`instanced::layout`).
     charts: Vec<Vec<u32>>,
     pages: u32,
     /// Triangles xatlas could not place.
@@ -304,13 +310,14 @@ struct Unwrapped {
 }
 
 /// One xatlas atlas over `group`, on `threads` threads (proxies stand for the shared charts in
-/// `layouts`).
+/// `layouts`), with each charted instance's chart arrays if `charts`.
 fn unwrap_group(
     scene: &Scene,
     group: &[Item],
     layouts: &[Option<instanced::Layout>],
     opts: &UnwrapOptions,
     threads: usize,
+    charts: bool,
 ) -> Result<Unwrapped> {
     let mut atlas = xatlas_rs::Xatlas::new();
     // Keep the per-mesh buffers alive until Generate has copied them.
@@ -320,7 +327,9 @@ fn unwrap_group(
         let i = match item {
             Item::Charted(i) => i,
             Item::Proxy { layout, .. } => {
-                let l = layouts[layout].as_ref().expect("proxies only for blocks");
+                let l = layouts[layout]
+                    .as_ref()
+                    .expect("a proxy's shape has a layout");
                 keep.push(instanced::proxy(l));
                 used_vertices.push(Vec::new());
                 continue;
@@ -423,6 +432,7 @@ fn unwrap_group(
             group.len()
         );
     }
+    let want_charts = charts;
     let mut out = Vec::new();
     let mut charts = Vec::new();
     let mut pages = 0u32;
@@ -430,12 +440,13 @@ fn unwrap_group(
     let mut misplaced = Vec::new();
     for ((m, &item), used) in meshes.iter().zip(group).zip(&used_vertices) {
         if let Item::Proxy { instance, layout } = item {
-            let l = layouts[layout].as_ref().expect("proxies only for blocks");
+            let l = layouts[layout]
+                .as_ref()
+                .expect("a proxy's shape has a layout");
             let triangles = &scene.instances[instance].triangles;
             match place_proxy(m, l, instance, triangles, opts) {
                 Some(iu) => {
                     pages = iu.vertices.iter().fold(pages, |p, v| p.max(v.page + 1));
-                    charts.push(Vec::new());
                     out.push(iu);
                 }
                 None => misplaced.push(instance),
@@ -484,15 +495,17 @@ fn unwrap_group(
                 unpacked += 1;
             }
         }
-        let mut chart = vec![u32::MAX; vertices.len()];
-        for (c, ch) in m.charts.iter().enumerate() {
-            for &k in ch.indices {
-                if let Some(x) = chart.get_mut(k as usize) {
-                    *x = c as u32;
+        if want_charts {
+            let mut chart = vec![u32::MAX; vertices.len()];
+            for (c, ch) in m.charts.iter().enumerate() {
+                for &k in ch.indices {
+                    if let Some(x) = chart.get_mut(k as usize) {
+                        *x = c as u32;
+                    }
                 }
             }
+            charts.push(chart);
         }
-        charts.push(chart);
         out.push(InstanceUv {
             instance: i,
             vertices,
@@ -654,7 +667,7 @@ mod unwrap_test {
         let scene = arena();
         let all: Vec<Item> = (0..scene.instances.len()).map(Item::Charted).collect();
         let flat = |threads| -> Vec<(u32, u32, u32, u32)> {
-            let u = unwrap_group(&scene, &all, &[], &opts(), threads).unwrap();
+            let u = unwrap_group(&scene, &all, &[], &opts(), threads, false).unwrap();
             u.uvs
                 .iter()
                 .flat_map(|iu| {
