@@ -2,11 +2,12 @@
 //! (props; the 98 identical spheres of metal_rough_spheres_notex) pays xatlas's charting once per
 //! shape instead of once per copy — charting is xatlas's slow part (one 10.6 k-triangle sphere:
 //! 2.8 s on this machine's two cores). Every copy still gets texels of its own: the shape is
-//! unwrapped alone, each of its charts boxed in a rectangle of whole texels, and each copy
-//! enters the level's atlas as a *proxy*, one flat rectangle per chart, which xatlas packs like
-//! any other charts; each chart is then moved rigidly to where xatlas put its rectangle. A
-//! rectangle covers every texel its chart touches, so xatlas's padding between charts holds for
-//! the moved charts too.
+//! unwrapped alone, each of its charts boxed in a rectangle of whole texels and given an
+//! *outline* (the rectangle with its corners cut where the chart leaves them empty: an octagon
+//! for a round chart), and each copy enters the level's atlas as a *proxy*, one flat polygon
+//! per chart, which xatlas packs like any other charts; each chart is then moved the way xatlas
+//! moved its outline (rigidly; see [`place`]). An outline holds its chart, so xatlas's padding
+//! between charts holds for the moved charts too.
 //!
 //! Two instances are congruent when their triangles join the same vertices (in either winding:
 //! the loader turns a mirrored instance's) and every vertex sits, in texel units (their own
@@ -16,7 +17,7 @@
 
 use super::{InstanceUv, UvVertex};
 use crate::scene::{MeshInstance, Scene};
-use glam::{DVec2, Vec2};
+use glam::{DMat2, DVec2, Vec2};
 use std::collections::BTreeMap;
 
 /// Shapes smaller than this are charted per copy: xatlas charts them in milliseconds, and its
@@ -37,9 +38,25 @@ const PROXY_ROW: u32 = 2048;
 pub(super) struct Layout {
     /// Each chart's rectangle, `[w, h]` in texels.
     pub rects: Vec<[u32; 2]>,
+    /// Each chart's outline ([`outline`]): the flat polygon its proxy covers.
+    pub outlines: Vec<Vec<Vec2>>,
     /// For each of `uv.vertices`, its chart (an index into `rects`).
     pub chart: Vec<u32>,
     pub uv: InstanceUv,
+}
+
+impl Layout {
+    /// Triangles of one copy's proxy (a fan per chart's outline).
+    pub fn proxy_triangles(&self) -> usize {
+        self.outlines.iter().map(|o| o.len() - 2).sum()
+    }
+
+    /// For each vertex of a copy's proxy, its chart.
+    pub fn proxy_charts(&self) -> Vec<u32> {
+        let each = self.outlines.iter().enumerate();
+        each.flat_map(|(c, o)| std::iter::repeat_n(c as u32, o.len()))
+            .collect()
+    }
 }
 
 /// The baked instances that share their shape with another, in classes of congruent copies
@@ -198,47 +215,203 @@ pub(super) fn layout(
         v.uv -= lo[c as usize];
         v.page = 0;
     }
-    Some(Layout { rects, chart, uv })
+    // Each chart's least value of the four diagonal directions, over the vertices its
+    // triangles use (a chart is the convex hull of its vertices at most).
+    let mut least = vec![[f32::INFINITY; 4]; rects.len()];
+    for k in uv.triangles.iter().flatten() {
+        let (p, c) = (uv.vertices[*k as usize].uv, chart[*k as usize] as usize);
+        for (m, d) in least[c].iter_mut().zip(DIAGONALS) {
+            *m = m.min(d.dot(p));
+        }
+    }
+    let outlines = rects
+        .iter()
+        .zip(&least)
+        .map(|(&[w, h], m)| outline(w, h, *m))
+        .collect();
+    Some(Layout {
+        rects,
+        outlines,
+        chart,
+        uv,
+    })
 }
 
-/// The proxy xatlas packs for one copy: each chart's rectangle, in the plane z = 0 with gaps
-/// between them (so xatlas neither welds nor joins them), as (positions, normals, indices) in
-/// texel units. Rectangle r's corners are vertices 4r … 4r + 3 in the order (0, 0), (w, 0),
-/// (w, h), (0, h) of its own frame; its triangles are 2r and 2r + 1. The rectangles are laid in
-/// rows of at most [`PROXY_ROW`] texels, so the coordinates stay small (xatlas computes in f32).
+/// The corners of a chart's rectangle, counter-clockwise from the origin, and the directions
+/// their cuts face (each corner's own: the inward diagonal).
+const DIAGONALS: [Vec2; 4] = [
+    Vec2::new(1.0, 1.0),
+    Vec2::new(-1.0, 1.0),
+    Vec2::new(-1.0, -1.0),
+    Vec2::new(1.0, -1.0),
+];
+
+/// Corner cuts shallower than this (texels along the rectangle's edges) are not made; they
+/// would gain under two texels and leave short edges.
+const MIN_CUT: f32 = 2.0;
+
+/// The polygon a chart's proxy covers: its `w` × `h` rectangle with each corner cut off along
+/// a diagonal x ± y = whole number, as deep as the chart's least value `least[i]` of
+/// `DIAGONALS[i]` · p allows — every cut keeps the whole chart, so the polygon holds it (and
+/// every texel it touches, as the rectangle does); a round chart's polygon is an octagon, about
+/// a sixth smaller than its rectangle. Two limits keep xatlas moving it rigidly: the cuts leave
+/// some of every edge (its box stays the rectangle, of whole texels), and the box xatlas would
+/// turn it to — the diagonal one — stays larger than the rectangle (xatlas turns a chart to its
+/// smallest box and then stretches it to whole texels across). Counter-clockwise, strictly
+/// convex, corners on whole texels (xatlas's areas and extents of it are exact in f32).
+fn outline(w: u32, h: u32, least: [f32; 4]) -> Vec<Vec2> {
+    let (w, h) = (w as f32, h as f32);
+    let corner = [0.0, -w, -w - h, -h];
+    let mut d = [0.0f32; 4];
+    for i in 0..4 {
+        let depth = least[i].floor() - corner[i];
+        if depth.is_finite() && depth >= MIN_CUT {
+            d[i] = depth;
+        }
+    }
+    // Shallower cuts until both limits hold: the deeper cut of an edge's two, or the deepest,
+    // one texel at a time (each cut only ever gives the chart more room).
+    loop {
+        let edges = [(0, 1, w), (1, 2, h), (2, 3, w), (3, 0, h)];
+        if let Some(&(i, j, _)) = edges.iter().find(|&&(i, j, len)| d[i] + d[j] > len) {
+            let k = if d[i] >= d[j] { i } else { j };
+            d[k] -= 1.0;
+            continue;
+        }
+        let s = w + h;
+        let turned = (s - d[0] - d[2]) * (s - d[1] - d[3]);
+        if turned < 2.0 * w * h * (1.0 + 1e-4) + 1.0 {
+            let k = (0..4).max_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap_or(0);
+            d[k] -= 1.0;
+            continue;
+        }
+        break;
+    }
+    let rect = vec![
+        Vec2::ZERO,
+        Vec2::new(w, 0.0),
+        Vec2::new(w, h),
+        Vec2::new(0.0, h),
+    ];
+    if d == [0.0; 4] {
+        return rect;
+    }
+    let mut poly = vec![
+        Vec2::new(d[0], 0.0),
+        Vec2::new(w - d[1], 0.0),
+        Vec2::new(w, d[1]),
+        Vec2::new(w, h - d[2]),
+        Vec2::new(w - d[2], h),
+        Vec2::new(d[3], h),
+        Vec2::new(0.0, h - d[3]),
+        Vec2::new(0.0, d[0]),
+    ];
+    poly.dedup();
+    while poly.len() > 1 && poly.first() == poly.last() {
+        poly.pop();
+    }
+    // Drop corners on a straight edge (exact: whole-texel coordinates).
+    let mut k = 0;
+    while poly.len() >= 3 && k < poly.len() {
+        let n = poly.len();
+        let (a, b, c) = (poly[(k + n - 1) % n], poly[k], poly[(k + 1) % n]);
+        if (b - a).perp_dot(c - b) == 0.0 {
+            poly.remove(k);
+        } else {
+            k += 1;
+        }
+    }
+    if poly.len() < 3 || min_width(&poly) < 1.0 {
+        return rect;
+    }
+    poly
+}
+
+/// How far a proxy's corners sit inside its chart's outline, in x and in y (texels).
+const INSET: f32 = 1e-3;
+
+/// The corners xatlas is given for an outline: each moved [`INSET`] toward the middle in x and
+/// in y. xatlas projects a flat chart onto its principal axes and turns it back to its box,
+/// which leaves its extents a few ULPs off; it then stretches each chart to whole texels
+/// across, and an outline 11 texels wide that came out 11.000001 would be stretched to 12.
+/// Inset, the extents come out just under the whole number and the map stays rigid. The
+/// chart may then stand out of its proxy by the inset, well inside the padding xatlas keeps
+/// around the proxy.
+fn inset(outline: &[Vec2]) -> Vec<Vec2> {
+    let (lo, hi) = outline
+        .iter()
+        .fold((Vec2::INFINITY, Vec2::NEG_INFINITY), |(l, h), &p| {
+            (l.min(p), h.max(p))
+        });
+    let mid = (lo + hi) * 0.5;
+    outline
+        .iter()
+        .map(|&p| {
+            p - (p - mid).signum()
+                * Vec2::select((p - mid).cmpeq(Vec2::ZERO), Vec2::ZERO, Vec2::splat(INSET))
+        })
+        .collect()
+}
+
+/// The least width of a convex polygon (across one of its edges, where a convex polygon's
+/// least width lies).
+fn min_width(poly: &[Vec2]) -> f32 {
+    let n = poly.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            let e = (b - a).normalize_or_zero();
+            poly.iter().map(|&p| e.perp_dot(p - a)).fold(0.0, f32::max)
+        })
+        .fold(f32::INFINITY, f32::min)
+}
+
+/// The proxy xatlas packs for one copy: each chart's outline, a fan of triangles from its
+/// first corner, in the plane z = 0 with gaps between them (so xatlas neither welds nor joins
+/// them), as (positions, normals, indices) in texel units. The charts' corners come one
+/// chart after another, in outline order ([`Layout::proxy_charts`]); the outlines are laid
+/// at their rectangles' places in rows of at most [`PROXY_ROW`] texels, so the coordinates
+/// stay small (xatlas computes in f32).
 pub(super) fn proxy(l: &Layout) -> (Vec<f32>, Vec<f32>, Vec<u32>) {
-    let mut pos = Vec::with_capacity(l.rects.len() * 12);
-    let mut idx = Vec::with_capacity(l.rects.len() * 6);
+    let corners: usize = l.outlines.iter().map(Vec::len).sum();
+    let mut pos = Vec::with_capacity(corners * 3);
+    let mut idx = Vec::with_capacity(l.proxy_triangles() * 3);
     let (mut x, mut y, mut row_h) = (0u32, 0u32, 0u32);
-    for (r, &[w, h]) in l.rects.iter().enumerate() {
+    for (&[w, h], o) in l.rects.iter().zip(&l.outlines) {
         if x > 0 && x + w > PROXY_ROW {
             (x, y, row_h) = (0, y + row_h + 2, 0);
         }
-        let [x0, y0, x1, y1] = [x, y, x + w, y + h].map(|v| v as f32);
-        pos.extend_from_slice(&[x0, y0, 0.0, x1, y0, 0.0, x1, y1, 0.0, x0, y1, 0.0]);
-        let b = 4 * r as u32;
-        idx.extend_from_slice(&[b, b + 1, b + 2, b, b + 2, b + 3]);
+        let b = (pos.len() / 3) as u32;
+        for p in inset(o) {
+            pos.extend_from_slice(&[p.x + x as f32, p.y + y as f32, 0.0]);
+        }
+        for k in 1..o.len() as u32 - 1 {
+            idx.extend_from_slice(&[b, b + k, b + k + 1]);
+        }
         x += w + 2;
         row_h = row_h.max(h);
     }
-    let nrm = [0.0, 0.0, 1.0].repeat(4 * l.rects.len());
+    let nrm = [0.0, 0.0, 1.0].repeat(corners);
     (pos, nrm, idx)
 }
 
-/// The copy `instance`'s unwrap: each chart of `layout` moved where xatlas put its rectangle,
-/// whose corners (vertices 4r … 4r + 3 of [`proxy`]) came out at `corners[4r..4r + 4]` on
-/// `pages[r]`, and each UV triangle's corners in the order of the copy's own `triangles` (a
-/// mirrored copy's winding is the original's reversed; raster takes the face normal from it).
-/// `None` unless xatlas moved every rectangle rigidly (rotated, reflected or translated, not
-/// scaled or sheared).
+/// The copy `instance`'s unwrap: each chart of `layout` moved the way xatlas moved its
+/// outline, whose corners (in [`proxy`]'s order) came out at `placed` on `pages[chart]`, and
+/// each UV triangle's corners in the order of the copy's own `triangles` (a mirrored copy's
+/// winding is the original's reversed; raster takes the face normal from it). `None` unless
+/// xatlas moved every outline by one affine map (fitted to its corners within 0.01 texel) that
+/// is rigid — rotated, reflected, translated — or stretched no more than xatlas stretches
+/// any chart whose box it turned: to whole texels across, so by at most one texel over the
+/// outline's least width. Never shrunk or sheared.
 pub(super) fn place(
     layout: &Layout,
     instance: usize,
     triangles: &[[u32; 3]],
-    corners: &[Vec2],
+    placed: &[Vec2],
     pages: &[u32],
 ) -> Option<InstanceUv> {
-    if corners.len() != 4 * layout.rects.len() || pages.len() != layout.rects.len() {
+    let corners: usize = layout.outlines.iter().map(Vec::len).sum();
+    if placed.len() != corners || pages.len() != layout.rects.len() {
         return None;
     }
     let xref = |k: u32| layout.uv.vertices[k as usize].xref;
@@ -252,19 +425,11 @@ pub(super) fn place(
         uv_triangles.push(out);
     }
     let mut maps = Vec::with_capacity(layout.rects.len());
-    for (&[w, h], c) in layout.rects.iter().zip(corners.chunks_exact(4)) {
-        let [p0, p1, p2, p3] = [c[0], c[1], c[2], c[3]].map(|c| c.as_dvec2());
-        let (w, h) = (w as f64, h as f64);
-        let ax = (p1 - p0) / w;
-        let ay = (p3 - p0) / h;
-        let rigid = (ax.length() - 1.0).abs() < 1e-3
-            && (ay.length() - 1.0).abs() < 1e-3
-            && ax.dot(ay).abs() < 1e-3
-            && (p0 + ax * w + ay * h).distance(p2) < 1e-2;
-        if !rigid {
-            return None;
-        }
-        maps.push((p0, ax, ay));
+    let mut at = 0;
+    for o in &layout.outlines {
+        let to = &placed[at..at + o.len()];
+        at += o.len();
+        maps.push(fit(&inset(o), to)?);
     }
     Some(InstanceUv {
         instance,
@@ -273,19 +438,85 @@ pub(super) fn place(
             .vertices
             .iter()
             .zip(&layout.chart)
-            .map(|(v, &c)| {
-                let (p0, ax, ay) = maps[c as usize];
-                let q: DVec2 = p0 + ax * v.uv.x as f64 + ay * v.uv.y as f64;
-                UvVertex {
-                    xref: v.xref,
-                    page: pages[c as usize],
-                    uv: q.as_vec2(),
-                }
+            .map(|(v, &c)| UvVertex {
+                xref: v.xref,
+                page: pages[c as usize],
+                uv: maps[c as usize].apply(v.uv),
             })
             .collect(),
         triangles: uv_triangles,
         faces: layout.uv.faces.clone(),
     })
+}
+
+/// q = m · (p − from) + to.
+#[derive(Clone, Copy, Debug)]
+struct Affine {
+    m: DMat2,
+    from: DVec2,
+    to: DVec2,
+}
+
+impl Affine {
+    fn apply(&self, p: Vec2) -> Vec2 {
+        (self.m * (p.as_dvec2() - self.from) + self.to).as_vec2()
+    }
+}
+
+/// The affine map taking `outline` to `placed` (least squares), if it takes every corner there
+/// within 0.01 texel and neither shrinks, shears nor stretches by more than one texel across the
+/// outline's least width (see [`place`]).
+fn fit(outline: &[Vec2], placed: &[Vec2]) -> Option<Affine> {
+    let n = outline.len() as f64;
+    let mean = |v: &[Vec2]| v.iter().map(|p| p.as_dvec2()).sum::<DVec2>() / n;
+    let (from, to) = (mean(outline), mean(placed));
+    let (mut pp, mut qp) = (DMat2::ZERO, DMat2::ZERO);
+    for (p, q) in outline.iter().zip(placed) {
+        let (p, q) = (p.as_dvec2() - from, q.as_dvec2() - to);
+        pp += DMat2::from_cols(p * p.x, p * p.y);
+        qp += DMat2::from_cols(q * p.x, q * p.y);
+    }
+    if pp.determinant().abs() < 1e-9 {
+        return None;
+    }
+    let map = Affine {
+        m: qp * pp.inverse(),
+        from,
+        to,
+    };
+    let exact = outline
+        .iter()
+        .zip(placed)
+        .all(|(p, q)| map.apply(*p).as_dvec2().distance(q.as_dvec2()) < 1e-2);
+    // Singular values of m, from the eigenvalues of mᵀm.
+    let g = map.m.transpose() * map.m;
+    let (mid, dev) = (
+        0.5 * (g.x_axis.x + g.y_axis.y),
+        (0.25 * (g.x_axis.x - g.y_axis.y).powi(2) + g.y_axis.x.powi(2)).sqrt(),
+    );
+    let (lo, hi) = ((mid - dev).max(0.0).sqrt(), (mid + dev).sqrt());
+    let most = 1.0 + 1.0 / min_width(outline) as f64;
+    if !(exact && lo > 1.0 - 1e-3 && hi < most + 1e-3) {
+        return None;
+    }
+    // xatlas turns a chart whose box is its own by quarter turns and places it on half texels.
+    // Where the fit is such a move (to within the inset and xatlas's rounding), the move
+    // itself is used: the chart keeps the texel phase it had in the shape's own unwrap, where
+    // the inset would shift its edges off texel boundaries and into a row of texels more.
+    let m = DMat2::from_cols_array(&map.m.to_cols_array().map(f64::round));
+    let origin = map.m * -from + to;
+    let snapped = Affine {
+        m,
+        from: DVec2::ZERO,
+        to: (origin * 2.0).round() * 0.5,
+    };
+    let near = (map.m - m).to_cols_array().iter().all(|e| e.abs() < 2e-3)
+        && m.determinant().abs() == 1.0
+        && outline
+            .iter()
+            .zip(placed)
+            .all(|(p, q)| snapped.apply(*p).distance(*q) < 1e-2);
+    Some(if near { snapped } else { map })
 }
 
 #[cfg(test)]
@@ -409,32 +640,65 @@ mod instanced_test {
     }
 
     #[test]
-    fn charts_are_rectangles_of_whole_texels() {
+    fn charts_get_rectangles_of_whole_texels_and_outlines_that_hold_them() {
         let l = block();
         assert_eq!(l.rects, vec![[9, 6], [4, 2]]);
         assert_eq!(l.chart, vec![0, 0, 0, 1, 1, 1, 1]);
         // Moved by whole texels only: the charts keep their place within texels.
         assert_eq!(l.uv.vertices[0].uv, Vec2::new(0.25, 0.5));
         assert_eq!(l.uv.vertices[3].uv, Vec2::new(0.5, 0.0));
+        // The triangle (0.25, 0.5), (8.75, 0.5), (4, 5.5) in its 9 × 6 box: its least −x − y
+        // is −9.5, so x + y ≤ 10 cuts the top right corner 5 deep; its least x − y is −1.5, so
+        // x − y ≥ −2 cuts the top left 4 deep; the bottom corners it reaches within a texel.
+        // The quad fills its box.
+        let v = |x: f32, y: f32| Vec2::new(x, y);
+        assert_eq!(
+            l.outlines[0],
+            vec![
+                v(0.0, 0.0),
+                v(9.0, 0.0),
+                v(9.0, 1.0),
+                v(4.0, 6.0),
+                v(0.0, 2.0)
+            ]
+        );
+        assert_eq!(
+            l.outlines[1],
+            vec![v(0.0, 0.0), v(4.0, 0.0), v(4.0, 2.0), v(0.0, 2.0)]
+        );
+        assert_eq!(l.proxy_triangles(), 3 + 2);
+        assert_eq!(l.proxy_charts(), vec![0, 0, 0, 0, 0, 1, 1, 1, 1]);
         // A chart too large, triangles unplaced, or a triangle across charts: no layout.
         let charts = [5, 5, 5, 2, 2, 2, 2];
         assert!(layout(block().uv, &charts, 0, 8).is_none());
         assert!(layout(block().uv, &charts, 1, 64).is_none());
         assert!(layout(block().uv, &[5, 5, 2, 2, 2, 2, 2], 0, 64).is_none());
-        // The proxy: one rectangle per chart, apart, corners in order.
+        // The proxy: each outline a fan from its first corner, the corners just inside the
+        // outline, the second chart 2 texels right of the first's box.
         let (pos, nrm, idx) = proxy(&l);
-        assert_eq!(pos.len(), 8 * 3);
+        assert_eq!(pos.len(), 9 * 3);
         assert_eq!(nrm.len(), pos.len());
-        assert_eq!(idx, vec![0, 1, 2, 0, 2, 3, 4, 5, 6, 4, 6, 7]);
-        assert_eq!(
-            &pos[12..24],
-            &[
-                11.0, 0.0, 0.0, 15.0, 0.0, 0.0, 15.0, 2.0, 0.0, 11.0, 2.0, 0.0
-            ]
-        );
-        // Many charts: rows, every rectangle apart from every other and of its own size.
+        assert_eq!(idx, vec![0, 1, 2, 0, 2, 3, 0, 3, 4, 5, 6, 7, 5, 7, 8]);
+        let want = l.outlines[0]
+            .iter()
+            .copied()
+            .chain(l.outlines[1].iter().map(|&p| p + v(11.0, 0.0)));
+        for (q, w) in pos.chunks_exact(3).zip(want) {
+            let d = v(q[0], q[1]) - w;
+            assert!(
+                d.abs().max_element() <= 1.5e-3 && d != Vec2::ZERO,
+                "{q:?} vs {w}"
+            );
+            assert_eq!(q[2], 0.0);
+        }
+        // Many charts: rows, every outline apart from every other and of its own size.
+        let rects: Vec<[u32; 2]> = (0..500).map(|k| [7 + k % 13, 3 + k % 5]).collect();
         let many = Layout {
-            rects: (0..500).map(|k| [7 + k % 13, 3 + k % 5]).collect(),
+            outlines: rects
+                .iter()
+                .map(|&[w, h]| outline(w, h, [f32::NEG_INFINITY; 4]))
+                .collect(),
+            rects,
             chart: vec![],
             uv: l.uv.clone(),
         };
@@ -444,7 +708,9 @@ mod instanced_test {
             .map(|q| [q[0], q[1], q[6], q[7]])
             .collect();
         for (k, b) in boxes.iter().enumerate() {
-            assert_eq!([b[2] - b[0], b[3] - b[1]], many.rects[k].map(|v| v as f32));
+            let size = [b[2] - b[0], b[3] - b[1]];
+            let want = many.rects[k].map(|v| v as f32 - 2.0 * INSET);
+            assert!((size[0] - want[0]).abs() < 5e-4 && (size[1] - want[1]).abs() < 5e-4);
             assert!(b[2] <= PROXY_ROW as f32 && b[3] < 200.0, "{b:?}");
             for c in &boxes[..k] {
                 let apart = b[0] >= c[2] + 2.0
@@ -456,51 +722,164 @@ mod instanced_test {
         }
     }
 
+    /// A chart's outline for the points `pts` (in its box's frame, as `layout` leaves them).
+    fn outline_of(pts: &[Vec2]) -> ([u32; 2], Vec<Vec2>) {
+        let hi = pts.iter().fold(Vec2::ZERO, |h, &p| h.max(p));
+        let [w, h] = [hi.x.ceil().max(1.0) as u32, hi.y.ceil().max(1.0) as u32];
+        let mut least = [f32::INFINITY; 4];
+        for p in pts {
+            for (m, d) in least.iter_mut().zip(DIAGONALS) {
+                *m = m.min(d.dot(*p));
+            }
+        }
+        ([w, h], outline(w, h, least))
+    }
+
     #[test]
-    fn a_placed_copy_follows_its_rectangles_rigidly() {
-        let l = block();
-        // Chart 0 turned a quarter turn and moved to (100, 40): (x, y) ↦ (100 + y, 40 + w − x);
-        // chart 1 mirrored onto page 2 at (7, 3): (x, y) ↦ (7 + x, 3 + h − y).
-        let a = |x: f32, y: f32| Vec2::new(100.0 + y, 40.0 + 9.0 - x);
-        let b = |x: f32, y: f32| Vec2::new(7.0 + x, 3.0 + 2.0 - y);
-        let corners = [
-            a(0.0, 0.0),
-            a(9.0, 0.0),
-            a(9.0, 6.0),
-            a(0.0, 6.0),
-            b(0.0, 0.0),
-            b(4.0, 0.0),
-            b(4.0, 2.0),
-            b(0.0, 2.0),
+    fn outlines_hold_their_charts_keep_their_box_and_cut_round_ones() {
+        let mut seed = 7u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut round_saved = Vec::new();
+        for case in 0..400 {
+            // Blobs (a ring of points, squashed and turned), slivers and single triangles,
+            // 1 to 60 texels across, offset within their first texel as xatlas leaves them.
+            let n = 3 + (rnd() * 24.0) as usize;
+            let (rx, ry) = (0.5 + rnd() * 30.0, 0.5 + rnd() * 30.0);
+            let turn = rnd() * 6.3;
+            let sliver = case % 7 == 0;
+            let mut pts: Vec<Vec2> = (0..n)
+                .map(|k| {
+                    let a = k as f32 / n as f32 * std::f32::consts::TAU;
+                    let r = if sliver { 0.02 } else { 1.0 };
+                    let p = Vec2::new(a.cos() * rx, a.sin() * ry * r);
+                    Vec2::from_angle(turn).rotate(p)
+                })
+                .collect();
+            let lo = pts.iter().fold(Vec2::INFINITY, |l, &p| l.min(p));
+            let off = Vec2::new(rnd(), rnd()) * 0.99;
+            for p in &mut pts {
+                *p = *p - lo + off;
+            }
+            let ([w, h], o) = outline_of(&pts);
+            let m = o.len();
+            assert!((3..=8).contains(&m), "{o:?}");
+            // Whole texels, within the box and touching all four of its sides.
+            let (wf, hf) = (w as f32, h as f32);
+            for p in &o {
+                assert_eq!(p.round(), *p);
+                assert!(p.x >= 0.0 && p.y >= 0.0 && p.x <= wf && p.y <= hf);
+            }
+            for side in [|p: &Vec2| p.x, |p: &Vec2| p.y] {
+                assert_eq!(o.iter().map(side).fold(f32::INFINITY, f32::min), 0.0);
+            }
+            assert_eq!(o.iter().map(|p| p.x).fold(0.0, f32::max), wf);
+            assert_eq!(o.iter().map(|p| p.y).fold(0.0, f32::max), hf);
+            // Counter-clockwise and strictly convex; every chart point inside or on it.
+            for k in 0..m {
+                let (a, b, c) = (o[k], o[(k + 1) % m], o[(k + 2) % m]);
+                assert!((b - a).perp_dot(c - b) > 0.0, "not strictly convex: {o:?}");
+                for p in &pts {
+                    assert!((b - a).perp_dot(*p - a) >= -1e-4, "{p} outside {o:?}");
+                }
+            }
+            // The diagonal box (the one xatlas would turn it to) is larger than the box.
+            let span = |f: &dyn Fn(&Vec2) -> f32| {
+                let v: Vec<f32> = o.iter().map(f).collect();
+                v.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b))
+                    - v.iter().fold(f32::INFINITY, |a, &b| a.min(b))
+            };
+            let turned = span(&|p| p.x + p.y) * span(&|p| p.y - p.x) / 2.0;
+            assert!(turned > wf * hf, "{o:?}: diagonal box {turned}");
+            assert!(min_width(&o) >= 1.0);
+            if !sliver && n >= 12 && rx > 8.0 && ry > 8.0 && (rx / ry - 1.0).abs() < 0.2 {
+                let area: f32 = (1..m - 1)
+                    .map(|k| (o[k] - o[0]).perp_dot(o[k + 1] - o[0]) * 0.5)
+                    .sum();
+                round_saved.push(1.0 - area / (wf * hf));
+            }
+        }
+        // Round charts of 16+ texels lose their corners: a disc's octagon is 17 % smaller than
+        // its square, less the cuts' rounding to whole texels (31 cases here: 15.8 % at least).
+        assert!(round_saved.len() >= 10, "{} round cases", round_saved.len());
+        let least = round_saved.iter().fold(1.0f32, |a, &b| a.min(b));
+        assert!(least > 0.12, "a round chart's outline saved only {least}");
+        // A chart that reaches every corner keeps its box.
+        let filled = [
+            Vec2::ZERO,
+            Vec2::new(6.0, 0.0),
+            Vec2::new(6.0, 5.0),
+            Vec2::new(0.0, 5.0),
         ];
+        assert_eq!(outline_of(&filled).1, filled.to_vec());
+    }
+
+    #[test]
+    fn a_placed_copy_follows_its_outlines() {
+        let l = block();
+        // Chart 0 turned a quarter turn and moved to (100.5, 40.5) (xatlas places charts on
+        // half texels): (x, y) ↦ (100.5 + y, 49.5 − x); chart 1 mirrored onto page 2 at
+        // (7.5, 3): (x, y) ↦ (7.5 + x, 5 − y).
+        let a = |p: Vec2| Vec2::new(100.5 + p.y, 40.5 + 9.0 - p.x);
+        let b = |p: Vec2| Vec2::new(7.5 + p.x, 3.0 + 2.0 - p.y);
+        let moved = |fa: &dyn Fn(Vec2) -> Vec2, fb: &dyn Fn(Vec2) -> Vec2| -> Vec<Vec2> {
+            let (i0, i1) = (inset(&l.outlines[0]), inset(&l.outlines[1]));
+            i0.into_iter()
+                .map(fa)
+                .chain(i1.into_iter().map(fb))
+                .collect()
+        };
+        let placed = moved(&a, &b);
         let own = [[10, 11, 12], [13, 14, 15], [13, 15, 16]];
-        let c = place(&l, 7, &own, &corners, &[3, 2]).unwrap();
+        let c = place(&l, 7, &own, &placed, &[3, 2]).unwrap();
         assert_eq!(c.instance, 7);
         assert_eq!(c.triangles, l.uv.triangles);
-        for ((v, o), &k) in c.vertices.iter().zip(&l.uv.vertices).zip(&l.chart) {
-            assert_eq!(v.xref, o.xref);
-            let (want, page) = if k == 0 {
-                (a(o.uv.x, o.uv.y), 3)
-            } else {
-                (b(o.uv.x, o.uv.y), 2)
-            };
-            assert_eq!(v.page, page);
-            assert!(v.uv.distance(want) < 1e-4, "{v:?}");
+        let check = |c: &InstanceUv, fa: &dyn Fn(Vec2) -> Vec2, fb: &dyn Fn(Vec2) -> Vec2| {
+            for ((v, o), &k) in c.vertices.iter().zip(&l.uv.vertices).zip(&l.chart) {
+                assert_eq!(v.xref, o.xref);
+                let (want, page) = if k == 0 { (fa(o.uv), 3) } else { (fb(o.uv), 2) };
+                assert_eq!(v.page, page);
+                assert!(v.uv.distance(want) < 1e-4, "{v:?} vs {want}");
+            }
+        };
+        // The move itself, not the fit to the inset corners: exact.
+        check(&c, &a, &b);
+        for (v, o) in c.vertices.iter().zip(&l.uv.vertices) {
+            let want = if o.xref < 13 { a(o.uv) } else { b(o.uv) };
+            assert_eq!(v.uv, want);
         }
-        // Scaled or sheared by the packer, or corners missing: refused.
-        let half = corners.map(|c| c * 0.5);
-        assert!(place(&l, 7, &own, &half, &[3, 2]).is_none());
-        let mut sheared = corners;
+        // Moved by a third of a texel (not xatlas's half): followed as placed.
+        let third = |p: Vec2| a(p) + Vec2::new(0.3, -0.3);
+        check(
+            &place(&l, 7, &own, &moved(&third, &b), &[3, 2]).unwrap(),
+            &third,
+            &b,
+        );
+        // Stretched as xatlas stretches a turned chart to whole texels across (chart 0 by
+        // 10/9 along its x): followed; stretched twice over: refused.
+        let stretched = |p: Vec2| a(Vec2::new(p.x * 10.0 / 9.0, p.y));
+        let s = place(&l, 7, &own, &moved(&stretched, &b), &[3, 2]).unwrap();
+        check(&s, &stretched, &b);
+        let twice = |p: Vec2| a(p * 2.0);
+        assert!(place(&l, 7, &own, &moved(&twice, &b), &[3, 2]).is_none());
+        // Shrunk or sheared by the packer, or corners missing: refused.
+        let half = |p: Vec2| a(p * 0.5);
+        assert!(place(&l, 7, &own, &moved(&half, &b), &[3, 2]).is_none());
+        let mut sheared = placed.clone();
         sheared[6].x += 1.0;
         assert!(place(&l, 7, &own, &sheared, &[3, 2]).is_none());
-        assert!(place(&l, 7, &own, &corners[..4], &[3]).is_none());
+        assert!(place(&l, 7, &own, &placed[..5], &[3]).is_none());
         // A mirrored copy's triangles wind the other way: its UV triangles follow them.
         let mirrored = [[10, 12, 11], [13, 15, 14], [13, 16, 15]];
-        let m = place(&l, 7, &mirrored, &corners, &[3, 2]).unwrap();
+        let m = place(&l, 7, &mirrored, &placed, &[3, 2]).unwrap();
         assert_eq!(m.triangles, vec![[0, 2, 1], [3, 5, 4], [3, 6, 5]]);
         // Triangles that join other vertices: refused.
         let other = [[10, 11, 13], [13, 14, 15], [13, 15, 16]];
-        assert!(place(&l, 7, &other, &corners, &[3, 2]).is_none());
+        assert!(place(&l, 7, &other, &placed, &[3, 2]).is_none());
     }
 
     #[test]
@@ -528,6 +907,18 @@ mod instanced_test {
             keep_uvs: false,
         };
         assert_eq!(classes(&scene, &[0, 1, 2, 3], 40.0), vec![vec![0, 1, 2]]);
+        // The shape's charts, as the unwrap lays them: some with corners cut, so the copies
+        // below are packed as octagons and the like, not only rectangles.
+        let one = [super::super::Item::Charted(0)];
+        let mut own = super::super::unwrap_group(&scene, &one, &[], &opts, 1, true).unwrap();
+        let (uv, charts) = (own.uvs.pop().unwrap(), own.charts.pop().unwrap());
+        let shape = layout(uv, &charts, own.unpacked, 250).unwrap();
+        let cut = shape.outlines.iter().filter(|o| o.len() > 4).count();
+        assert!(
+            cut > 0,
+            "no chart of {} has a corner cut",
+            shape.rects.len()
+        );
         let atlas = super::super::unwrap(&scene, &opts, &mut Vec::new()).unwrap();
         assert_eq!(atlas.instances.len(), 4);
         for iu in &atlas.instances {

@@ -52,11 +52,19 @@ pub struct UnwrapOptions {
     pub keep_uvs: bool,
 }
 
+/// Random placements xatlas tries per chart: [`PACK_ATTEMPTS`] for an atlas of a page of
+/// texels or more, more for smaller ones (in proportion, up to [`MAX_PACK_ATTEMPTS`]), whose
+/// packing is cheap. xatlas tries places only within the extents packed so far (plus one
+/// texel), so with few tries a nearly full page turns charts away that would have fit:
+/// metal_rough_spheres_notex at its default density (a quarter page of texels by area) needed
+/// 1024 tries to stay on one 1024² page.
 const PACK_ATTEMPTS: i32 = 256;
+const MAX_PACK_ATTEMPTS: i32 = 4096;
 
 /// Everything in the unwrap's policy that changes its result, for the cache key.
-pub(crate) const POLICY: [u64; 4] = [
+pub(crate) const POLICY: [u64; 5] = [
     PACK_ATTEMPTS as u64,
+    MAX_PACK_ATTEMPTS as u64,
     GROUP_TRIANGLES as u64,
     GROUP_MIN_PAGES.to_bits(),
     instanced::MIN_TRIANGLES as u64,
@@ -84,7 +92,7 @@ impl Item {
             Item::Charted(i) => scene.instances[i].triangles.len(),
             Item::Proxy { layout, .. } => {
                 let l = layouts[layout].as_ref();
-                2 * l.expect("a proxy's shape has a layout").rects.len()
+                l.expect("a proxy's shape has a layout").proxy_triangles()
             }
         }
     }
@@ -397,15 +405,20 @@ fn unwrap_group(
         group.len(),
         adding.elapsed().as_secs_f64()
     );
+    let attempts = pack_attempts(scene, group, opts);
+    log::debug!(
+        "xatlas ({} instances): {attempts} tries per chart in packing",
+        group.len()
+    );
     let pack = xatlas_rs::PackOptions {
         texels_per_unit: 1.0,
         resolution: opts.page_size,
         max_chart_size: max_chart_size(opts),
         conservative: true,
         padding: opts.padding,
-        // Random placements tried per chart. xatlas's default 4096 made packing 3/4 of zdm2's
-        // unwrap (15.7 s); 256 packs the same 10 pages in 4.0 s (64: 3.5 s but 11 pages).
-        attempts: PACK_ATTEMPTS,
+        // xatlas's default 4096 tries per chart made packing 3/4 of zdm2's unwrap (15.7 s);
+        // 256 packs the same 10 pages in 4.0 s (64: 3.5 s but 11 pages).
+        attempts,
         block_align: false,
     };
     // Stage times at -vv: which of xatlas's stages a slow unwrap spends its time in. (xatlas-rs
@@ -522,9 +535,33 @@ fn unwrap_group(
     })
 }
 
-/// A copy's unwrap from xatlas's output for its proxy: each rectangle's two triangles on one
-/// page, each rectangle moved rigidly; the charts clamped to the page (rounding in the move is
-/// ~1e-5 texel).
+/// Tries per chart for packing `group` ([`PACK_ATTEMPTS`]): from its texels by area (a copy
+/// counts its shape's), so the same for the same level on any machine.
+fn pack_attempts(scene: &Scene, group: &[Item], opts: &UnwrapOptions) -> i32 {
+    let texels: f64 = group
+        .iter()
+        .map(|item| {
+            let inst = &scene.instances[item.instance()];
+            let d = inst.texel_density.unwrap_or(opts.texel_density) as f64;
+            let area: f64 = inst
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|k| inst.positions[k as usize]);
+                    0.5 * (b - a).cross(c - a).length() as f64
+                })
+                .sum();
+            area * d * d
+        })
+        .sum();
+    let page = (opts.page_size as f64).powi(2);
+    let scaled = PACK_ATTEMPTS as f64 * page / texels.max(1.0);
+    scaled.clamp(PACK_ATTEMPTS as f64, MAX_PACK_ATTEMPTS as f64) as i32
+}
+
+/// A copy's unwrap from xatlas's output for its proxy: each outline's corners all placed, on
+/// one page, each outline moved by one map; the charts clamped to the page (rounding in the
+/// move is ~1e-5 texel).
 fn place_proxy(
     m: &xatlas_rs::Mesh,
     l: &instanced::Layout,
@@ -532,19 +569,20 @@ fn place_proxy(
     triangles: &[[u32; 3]],
     opts: &UnwrapOptions,
 ) -> Option<InstanceUv> {
-    let mut corners = vec![None; 4 * l.rects.len()];
+    let chart_of = l.proxy_charts();
+    let mut placed = vec![None; chart_of.len()];
     let mut pages = vec![None; l.rects.len()];
     for &k in m.indices {
         let v = m.vertices.get(k as usize)?;
-        let page = pages.get_mut(v.xref as usize / 4)?;
+        let page = pages.get_mut(*chart_of.get(v.xref as usize)? as usize)?;
         if v.atlas_index == u32::MAX || *page.get_or_insert(v.atlas_index) != v.atlas_index {
             return None;
         }
-        corners[v.xref as usize] = Some(Vec2::new(v.uv[0], v.uv[1]));
+        placed[v.xref as usize] = Some(Vec2::new(v.uv[0], v.uv[1]));
     }
-    let corners: Vec<Vec2> = corners.into_iter().collect::<Option<_>>()?;
+    let placed: Vec<Vec2> = placed.into_iter().collect::<Option<_>>()?;
     let pages: Vec<u32> = pages.into_iter().collect::<Option<_>>()?;
-    let mut iu = instanced::place(l, instance, triangles, &corners, &pages)?;
+    let mut iu = instanced::place(l, instance, triangles, &placed, &pages)?;
     for v in &mut iu.vertices {
         v.uv = v.uv.clamp(Vec2::ZERO, Vec2::splat(opts.page_size as f32));
     }
@@ -605,6 +643,37 @@ mod unwrap_test {
             padding: 2,
             keep_uvs: false,
         }
+    }
+
+    #[test]
+    fn packing_tries_more_places_for_atlases_under_a_page() {
+        let scene = arena();
+        let all: Vec<Item> = (0..scene.instances.len()).map(Item::Charted).collect();
+        // The arena's baked area, by an independent sum over its triangles.
+        let area: f64 = scene
+            .instances
+            .iter()
+            .filter(|i| i.bake)
+            .flat_map(|i| {
+                i.triangles.iter().map(|t| {
+                    let [a, b, c] = t.map(|k| i.positions[k as usize].as_dvec3());
+                    0.5 * (b - a).cross(c - a).length()
+                })
+            })
+            .sum();
+        let page = 256.0f64 * 256.0;
+        let at = |pages: f64| {
+            let o = UnwrapOptions {
+                texel_density: (pages * page / area).sqrt() as f32,
+                ..opts()
+            };
+            pack_attempts(&scene, &all, &o)
+        };
+        assert_eq!(at(3.0), PACK_ATTEMPTS);
+        assert_eq!(at(1.0001), PACK_ATTEMPTS);
+        // A quarter page: four times the tries (to rounding of the density).
+        assert!((at(0.25) - 4 * PACK_ATTEMPTS).abs() <= 2, "{}", at(0.25));
+        assert_eq!(at(0.001), MAX_PACK_ATTEMPTS);
     }
 
     #[test]
