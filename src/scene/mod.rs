@@ -56,6 +56,19 @@ pub struct MeshInstance {
     pub texel_density: Option<f32>,
 }
 
+impl MeshInstance {
+    /// World-space area of its triangles.
+    pub fn area(&self) -> f64 {
+        self.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|k| self.positions[k as usize]);
+                0.5 * (b - a).cross(c - a).length() as f64
+            })
+            .sum()
+    }
+}
+
 /// Everything one bake reads.
 #[derive(Debug)]
 pub struct Scene {
@@ -101,15 +114,7 @@ impl Scene {
             .filter(|i| i.bake)
             .map(|i| {
                 let f = i.texel_density.map_or(1.0, |d| d / density) as f64;
-                let a: f64 = i
-                    .triangles
-                    .iter()
-                    .map(|t| {
-                        let [a, b, c] = t.map(|k| i.positions[k as usize]);
-                        0.5 * (b - a).cross(c - a).length() as f64
-                    })
-                    .sum();
-                a * f * f
+                i.area() * f * f
             })
             .sum()
     }

@@ -130,8 +130,6 @@ fn unwrap_grouped(
             shared_charts: 0,
         });
     }
-    xatlas_shim::silence();
-    xatlas_shim::use_mimalloc();
     use rayon::prelude::*;
     // Shapes placed more than once are charted once, alone, each on its share of the threads
     // (`instanced.rs`); a shape whose charts cannot be moved as rectangles is charted per copy.
@@ -327,6 +325,7 @@ fn unwrap_group(
     threads: usize,
     charts: bool,
 ) -> Result<Unwrapped> {
+    xatlas_shim::prepare();
     let mut atlas = xatlas_rs::Xatlas::new();
     // Keep the per-mesh buffers alive until Generate has copied them.
     let mut keep = Vec::new();
@@ -543,15 +542,7 @@ fn pack_attempts(scene: &Scene, group: &[Item], opts: &UnwrapOptions) -> i32 {
         .map(|item| {
             let inst = &scene.instances[item.instance()];
             let d = inst.texel_density.unwrap_or(opts.texel_density) as f64;
-            let area: f64 = inst
-                .triangles
-                .iter()
-                .map(|t| {
-                    let [a, b, c] = t.map(|k| inst.positions[k as usize]);
-                    0.5 * (b - a).cross(c - a).length() as f64
-                })
-                .sum();
-            area * d * d
+            inst.area() * d * d
         })
         .sum();
     let page = (opts.page_size as f64).powi(2);

@@ -28,21 +28,23 @@ unsafe extern "C" {
     fn lumel_xatlas_set_threads(threads: u32);
 }
 
+/// Once per process, before any atlas exists (every atlas is made after calling this):
+/// xatlas's printing turned off and its allocations handed to mimalloc.
+///
 /// xatlas prints diagnostics with printf to stdout by default, which would corrupt `--json`
-/// output: turn it off.
-pub fn silence() {
-    unsafe { xatlas_set_print(None, false) }
-}
-
-/// xatlas allocates through one `realloc`-like function (size 0 frees), by default the C
+/// output. It allocates through one `realloc`-like function (size 0 frees), by default the C
 /// library's, whose chart threads grew and trimmed their malloc arenas (`mprotect`) and faulted
 /// the pages in afresh; with mimalloc, which keeps freed memory per thread for reuse, zdm2's
 /// cold bake spent 1.21 → 0.96 s in the kernel (medians of six runs, session 16, before xatlas's
-/// hash tables were sized to each mesh). Set once, before any atlas exists, so no block is
-/// freed by an allocator other than its own.
-pub fn use_mimalloc() {
+/// hash tables were sized to each mesh). The allocator must be set before any atlas exists, or
+/// a block would be freed by an allocator other than its own: two tests that made atlases
+/// before the first call, while another test made the call, crashed the test binary.
+pub fn prepare() {
     static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| unsafe { xatlas_set_realloc(mi_realloc_or_free) })
+    ONCE.call_once(|| unsafe {
+        xatlas_set_print(None, false);
+        xatlas_set_realloc(mi_realloc_or_free);
+    })
 }
 
 /// `realloc` semantics as xatlas uses them: size 0 frees and returns null (mimalloc's own
