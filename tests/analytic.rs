@@ -347,9 +347,10 @@ fn mirrored_instance_is_lit_like_its_mirror_image() {
     }
 }
 
-/// One mesh placed three times — moved, turned a quarter turn, mirrored — is charted once and
-/// its charts copied (the report counts them); every copy still gets texels of its own, each
-/// lit exactly, and the three, placed symmetrically about the light, get the same light.
+/// One mesh placed four times — moved, turned a quarter turn, mirrored, and turned at half the
+/// size — is charted once and its charts copied (the report counts them; the small copy's at
+/// half their size); every copy still gets texels of its own, each lit exactly, and the three
+/// of full size, placed symmetrically about the light, get the same light.
 #[test]
 fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
     let d = tmpdir("copies");
@@ -365,6 +366,11 @@ fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
         m,
         json!({"translation": [3.0, 0.0, 0.0], "scale": [-1.0, 1.0, 1.0]}),
     );
+    // Half the size, turned a quarter: shares the others' charts at half their size.
+    s.node(
+        m,
+        json!({"translation": [0.0, 0.0, -2.5], "rotation": quarter.to_array(), "scale": [0.5, 0.5, 0.5]}),
+    );
     let lp = Vec3::new(0.0, 1.5, 0.0);
     s.light(json!({"type": "point", "intensity": 10.0}), lp, None);
     let path = d.join("copies.gltf");
@@ -372,7 +378,7 @@ fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
     let mut j = job(&path, &d);
     j.overrides.texel_density = Some(24.0);
     for r in bake_each(&j) {
-        let mut sum = [(0.0f64, 0usize); 3];
+        let mut sum = [(0.0f64, 0usize); 4];
         for (t, v) in r.texels.iter().zip(&r.values) {
             let p = Vec3::from(sample_of(&r, t).position);
             let e = point_over_plane(10.0, lp, p);
@@ -386,14 +392,20 @@ fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
                 0
             } else if p.x > 1.5 {
                 2
-            } else {
+            } else if p.z > 1.5 {
                 1
+            } else {
+                3
             };
             sum[copy].0 += v[0] as f64;
             sum[copy].1 += 1;
         }
-        // 48 × 48 texels of floor each (a copy's charts cover a few more at their edges).
-        for (total, n) in sum {
+        // 48 × 48 texels of floor each (a copy's charts cover a few more at their edges); the
+        // small copy 24 × 24, and lit unlike the others.
+        let (small, n) = sum[3];
+        assert!((576..576 * 3 / 2).contains(&n), "{}: {sum:?}", r.backend);
+        assert!(small > 0.0);
+        for (total, n) in sum.into_iter().take(3) {
             assert!((2304..2304 * 5 / 4).contains(&n), "{}: {sum:?}", r.backend);
             let (mean, first) = (total / n as f64, sum[0].0 / sum[0].1 as f64);
             assert!(
@@ -403,10 +415,10 @@ fn copies_of_one_mesh_share_charts_and_are_each_lit_exactly() {
             );
         }
     }
-    // The bake's report says the three share one layout.
+    // The bake's report says the four share one shape's charts.
     j.out_dir = d.join("out");
     let report = lumel::pipeline::run(&j).unwrap();
-    assert_eq!(report.stats.instances_sharing_charts, 3);
+    assert_eq!(report.stats.instances_sharing_charts, 4);
 }
 
 /// Strip and fan primitives bake the same floor as a triangle list.

@@ -1,19 +1,21 @@
-//! Congruent instances share one chart layout. A level that places the same shape many times
+//! Similar instances share one chart layout. A level that places the same shape many times
 //! (props; the 98 identical spheres of metal_rough_spheres_notex) pays xatlas's charting once per
 //! shape instead of once per copy — charting is xatlas's slow part (one 10.6 k-triangle sphere:
 //! 2.8 s on this machine's two cores). Every copy still gets texels of its own: the shape is
-//! unwrapped alone, each of its charts boxed in a rectangle of whole texels and given an
+//! unwrapped alone (its largest copy, in texels), and for each size its copies come in, each of
+//! its charts is scaled to that size, boxed in a rectangle of whole texels and given an
 //! *outline* (the rectangle with its corners cut where the chart leaves them empty: an octagon
-//! for a round chart), and each copy enters the level's atlas as a *proxy*, one flat polygon
-//! per chart, which xatlas packs like any other charts; each chart is then moved the way xatlas
+//! for a round chart); each copy enters the level's atlas as a *proxy*, one flat polygon per
+//! chart, which xatlas packs like any other charts, and each chart is then moved the way xatlas
 //! moved its outline (rigidly; see [`place`]). An outline holds its chart, so xatlas's padding
 //! between charts holds for the moved charts too.
 //!
-//! Two instances are congruent when their triangles join the same vertices (in either winding:
+//! Two instances are similar when their triangles join the same vertices (in either winding:
 //! the loader turns a mirrored instance's) and every vertex sits, in texel units (their own
-//! texel density), at the same place in a frame both define the same way: a copy under any
-//! rotation, reflection or translation. The shared layout then maps each of the copy's triangles
-//! with the distortion it has on the original's.
+//! texel density) and relative to the copy's size, at the same place in a frame both define the
+//! same way: a copy under any rotation, reflection, translation or uniform scale. The shared
+//! layout then maps each of the copy's triangles with the distortion it has on the original's;
+//! a copy stretched or sheared would get other distortion, and is charted itself.
 
 use super::{InstanceUv, UvVertex};
 use crate::scene::{MeshInstance, Scene};
@@ -21,10 +23,14 @@ use glam::{DMat2, DVec2, Vec2};
 use std::collections::BTreeMap;
 
 /// Shapes smaller than this are charted per copy: xatlas charts them in milliseconds, and its
-/// packing of their charts one by one is tighter than rectangles around the charts.
+/// packing of their charts one by one is tighter than outlines around the charts.
 pub(super) const MIN_TRIANGLES: usize = 256;
 
-/// Tolerance on congruence, relative to the shape's size and absolute (texels): a vertex may sit
+/// Which copies share charts and how they are packed, numbered for the unwrap cache's key:
+/// 2 = similar copies (scaled ones too), packed as outlines.
+pub(super) const RULES: u64 = 2;
+
+/// Tolerance on similarity, relative to the shape's size and absolute (texels): a vertex may sit
 /// 0.01 % of the shape's length from where the shared layout's original has it.
 const REL: f64 = 1e-4;
 const ABS: f64 = 1e-3;
@@ -59,13 +65,47 @@ impl Layout {
     }
 }
 
-/// The baked instances that share their shape with another, in classes of congruent copies
-/// (each class in instance order, the classes in the order of their first member). Shapes under
+/// Instances that share one shape: `members[0]` is the one whose unwrap they share (the
+/// largest in texels, so its charts are resolved best), and `scales[k]` is how many of its
+/// texels one of `members[0]`'s is to `members[k]` (1 for a copy at its size and density).
+#[derive(Clone, Debug, PartialEq)]
+pub(super) struct Class {
+    pub members: Vec<usize>,
+    pub scales: Vec<f64>,
+}
+
+impl Class {
+    /// The scales its members come in, each once, in the order they first appear (1 first).
+    pub fn distinct_scales(&self) -> Vec<f64> {
+        let mut out: Vec<f64> = Vec::new();
+        for &s in &self.scales {
+            if !out.contains(&s) {
+                out.push(s);
+            }
+        }
+        out
+    }
+}
+
+/// `uv` at `scale` times its size (a shape's unwrap for a copy that many times as large, in
+/// texels).
+pub(super) fn scaled(uv: &InstanceUv, scale: f64) -> InstanceUv {
+    let mut out = uv.clone();
+    if scale != 1.0 {
+        for v in &mut out.vertices {
+            v.uv = (v.uv.as_dvec2() * scale).as_vec2();
+        }
+    }
+    out
+}
+
+/// The baked instances that share their shape with another, in classes of similar copies (the
+/// classes in the order of their first member in instance order). Shapes under
 /// [`MIN_TRIANGLES`] triangles are left out.
-pub(super) fn classes(scene: &Scene, baked: &[usize], density: f32) -> Vec<Vec<usize>> {
+pub(super) fn classes(scene: &Scene, baked: &[usize], density: f32) -> Vec<Class> {
     // Candidates by exact topology first (a hash of each triangle's vertices and the vertex
     // count), so the geometric comparison runs only between copies that may match.
-    let mut buckets: BTreeMap<(u128, usize, u32), Vec<usize>> = BTreeMap::new();
+    let mut buckets: BTreeMap<(u128, usize), Vec<usize>> = BTreeMap::new();
     for &i in baked {
         let inst = &scene.instances[i];
         if inst.triangles.len() < MIN_TRIANGLES {
@@ -73,86 +113,107 @@ pub(super) fn classes(scene: &Scene, baked: &[usize], density: f32) -> Vec<Vec<u
         }
         let sorted: Vec<[u32; 3]> = inst.triangles.iter().map(|&t| sorted(t)).collect();
         let h = xxhash_rust::xxh3::xxh3_128(bytemuck::cast_slice(&sorted));
-        let s = inst.texel_density.unwrap_or(density);
         buckets
-            .entry((h, inst.positions.len(), s.to_bits()))
+            .entry((h, inst.positions.len()))
             .or_default()
             .push(i);
     }
-    let mut out: Vec<Vec<usize>> = Vec::new();
-    for (&(_, _, s), members) in &buckets {
-        let s = f32::from_bits(s) as f64;
-        let mut split: Vec<Vec<usize>> = Vec::new();
+    let texels = |i: usize| scene.instances[i].texel_density.unwrap_or(density) as f64;
+    let mut out: Vec<(usize, Class)> = Vec::new();
+    for members in buckets.values() {
+        // Each class as found: its first member and every member's scale relative to it.
+        let mut split: Vec<Vec<(usize, f64)>> = Vec::new();
         for &i in members {
             let inst = &scene.instances[i];
-            match split
-                .iter_mut()
-                .find(|c| congruent(&scene.instances[c[0]], inst, s))
-            {
-                Some(c) => c.push(i),
-                None => split.push(vec![i]),
+            let found = split.iter_mut().find_map(|c| {
+                let first = c[0].0;
+                similar(&scene.instances[first], inst, texels(first), texels(i)).map(|s| (c, s))
+            });
+            match found {
+                Some((c, s)) => c.push((i, s)),
+                None => split.push(vec![(i, 1.0)]),
             }
         }
-        out.extend(split.into_iter().filter(|c| c.len() >= 2));
+        for c in split.into_iter().filter(|c| c.len() >= 2) {
+            // The largest member first (the earliest among equals), the scales relative to it.
+            let top = c
+                .iter()
+                .enumerate()
+                .fold(0, |t, (k, m)| if m.1 > c[t].1 { k } else { t });
+            let (rep, s0) = c[top];
+            let mut members = vec![rep];
+            let mut scales = vec![1.0];
+            for &(i, s) in c.iter().filter(|m| m.0 != rep) {
+                members.push(i);
+                scales.push(s / s0);
+            }
+            let first = c[0].0;
+            out.push((first, Class { members, scales }));
+        }
     }
-    out.sort_by_key(|c| c[0]);
-    out
+    out.sort_by_key(|c| c.0);
+    out.into_iter().map(|c| c.1).collect()
 }
 
-/// Whether `b` is a rigid copy (reflections included) of `a` at `s` texels per unit: the same
-/// triangles, and every vertex at the same place in a frame both copies define the same way
-/// (from their first vertex, the vertex farthest from it, and the vertex farthest from the line
-/// through those two; the third axis's sign free, for a mirror image).
-fn congruent(a: &MeshInstance, b: &MeshInstance, s: f64) -> bool {
+/// How many times the size of `a` (in its texels, at `sa` texels per unit) `b` is (at `sb`),
+/// if `b` is a similar copy of `a`: the same triangles, and every vertex at the same place,
+/// relative to the copy's size, in a frame both define the same way (from their first vertex,
+/// the vertex farthest from it, and the vertex farthest from the line through those two; the
+/// third axis's sign free, for a mirror image). A copy moved, turned, mirrored and scaled
+/// uniformly is one; one stretched, sheared or bent is not.
+fn similar(a: &MeshInstance, b: &MeshInstance, sa: f64, sb: f64) -> Option<f64> {
     let same_faces = a.triangles.len() == b.triangles.len()
         && a.triangles
             .iter()
             .zip(&b.triangles)
             .all(|(&x, &y)| sorted(x) == sorted(y));
     if !same_faces || a.positions.len() != b.positions.len() {
-        return false;
+        return None;
     }
     let used = || a.triangles.iter().flatten().map(|&k| k as usize);
-    let p = |m: &MeshInstance, k: usize| m.positions[k].as_dvec3() * s;
+    let pa = |k: usize| a.positions[k].as_dvec3() * sa;
+    let pb = |k: usize| b.positions[k].as_dvec3() * sb;
     let o = a.triangles[0][0] as usize;
-    let far = used()
-        .max_by(|&i, &j| {
-            p(a, o)
-                .distance(p(a, i))
-                .total_cmp(&p(a, o).distance(p(a, j)))
-        })
-        .expect("triangles");
-    let e1 = (p(a, far) - p(a, o)).normalize_or_zero();
+    let far = used().max_by(|&i, &j| pa(o).distance(pa(i)).total_cmp(&pa(o).distance(pa(j))))?;
+    let e1 = (pa(far) - pa(o)).normalize_or_zero();
     let off = |k: usize| {
-        let d = p(a, k) - p(a, o);
+        let d = pa(k) - pa(o);
         (d - e1 * d.dot(e1)).length()
     };
-    let side = used()
-        .max_by(|&i, &j| off(i).total_cmp(&off(j)))
-        .expect("triangles");
-    let frame = |m: &MeshInstance| {
-        let x = (p(m, far) - p(m, o)).normalize_or_zero();
-        let d = p(m, side) - p(m, o);
+    let side = used().max_by(|&i, &j| off(i).total_cmp(&off(j)))?;
+    let frame = |p: &dyn Fn(usize) -> glam::DVec3| {
+        let x = (p(far) - p(o)).normalize_or_zero();
+        let d = p(side) - p(o);
         let y = (d - x * d.dot(x)).normalize_or_zero();
         (x, y, x.cross(y))
     };
-    let ((ax, ay, az), (bx, by, bz)) = (frame(a), frame(b));
-    if ax == glam::DVec3::ZERO || ay == glam::DVec3::ZERO {
-        return false;
+    let ((ax, ay, az), (bx, by, bz)) = (frame(&pa), frame(&pb));
+    let size = pa(o).distance(pa(far));
+    // A copy within the tolerance of the same size is at the same size (one layout for all of
+    // them, whatever the rounding of their transforms).
+    let scale = pb(o).distance(pb(far)) / size;
+    let scale = if (scale - 1.0).abs() <= REL {
+        1.0
+    } else {
+        scale
+    };
+    if ax == glam::DVec3::ZERO || ay == glam::DVec3::ZERO || !(scale.is_finite() && scale > 0.0) {
+        return None;
     }
-    let tol = REL * p(a, o).distance(p(a, far)) + ABS;
+    // Compared in `a`'s texels: 0.01 % of its size, and 0.001 texel of the larger copy.
+    let tol = REL * size + ABS / scale.max(1.0);
     let (mut same, mut mirrored) = (true, true);
     for k in used() {
-        let (da, db) = (p(a, k) - p(a, o), p(b, k) - p(b, o));
+        let (da, db) = (pa(k) - pa(o), (pb(k) - pb(o)) / scale);
         let plane = (da.dot(ax) - db.dot(bx)).hypot(da.dot(ay) - db.dot(by));
         let (za, zb) = (da.dot(az), db.dot(bz));
         same &= plane.hypot(za - zb) <= tol;
         mirrored &= plane.hypot(za + zb) <= tol;
         if !same && !mirrored {
-            return false;
+            return None;
         }
     }
-    true
+    Some(scale)
 }
 
 fn sorted(mut t: [u32; 3]) -> [u32; 3] {
@@ -565,7 +626,7 @@ mod instanced_test {
     }
 
     #[test]
-    fn copies_under_rotation_reflection_and_translation_are_congruent() {
+    fn copies_moved_turned_mirrored_or_scaled_are_similar() {
         let a = grid(12);
         let r = Mat3::from_axis_angle(Vec3::new(1.0, 2.0, 3.0).normalize(), 0.7);
         let rotated = moved(&a, |p| r * p + Vec3::new(5.0, -3.0, 2.0));
@@ -573,16 +634,37 @@ mod instanced_test {
         for t in &mut mirrored.triangles {
             t.swap(1, 2);
         }
-        assert!(congruent(&a, &rotated, 100.0));
-        assert!(congruent(&a, &mirrored, 100.0));
-        assert!(congruent(&a, &moved(&mirrored, |p| r * p), 100.0));
+        let near = |s: Option<f64>, want: f64| s.is_some_and(|s| (s - want).abs() < 1e-6);
+        assert!(near(similar(&a, &rotated, 100.0, 100.0), 1.0));
+        assert!(near(similar(&a, &mirrored, 100.0, 100.0), 1.0));
+        assert!(near(
+            similar(&a, &moved(&mirrored, |p| r * p), 100.0, 100.0),
+            1.0
+        ));
+        // Scaled: by 1 %, turned and 2.5 times as large, or at twice the texel density, or half
+        // the size at twice the density (the same texels).
+        let big = moved(&a, |p| r * p * 2.5);
+        assert!(near(
+            similar(&a, &moved(&a, |p| p * 1.01), 100.0, 100.0),
+            1.01
+        ));
+        assert!(near(similar(&a, &big, 100.0, 100.0), 2.5));
+        assert!(near(similar(&big, &a, 100.0, 100.0), 0.4));
+        assert!(near(similar(&a, &a, 100.0, 200.0), 2.0));
+        assert!(near(
+            similar(&a, &moved(&a, |p| p * 0.5), 100.0, 200.0),
+            1.0
+        ));
+        // Within the tolerance of one size: exactly the same size (one layout for both).
+        let rounded = moved(&a, |p| r * p * (1.0 + 5e-5));
+        assert_eq!(similar(&a, &rounded, 100.0, 100.0), Some(1.0));
     }
 
     #[test]
-    fn scaled_stretched_or_folded_copies_are_not() {
+    fn stretched_or_folded_copies_are_not() {
         let a = grid(12);
-        let scaled = moved(&a, |p| p * 1.01);
         let stretched = moved(&a, |p| Vec3::new(p.x * 1.002, p.y, p.z));
+        let sheared = moved(&a, |p| Vec3::new(p.x + 0.01 * p.z, p.y, p.z));
         // Folded about the grid line z = 0.5 … not rigid as a whole, though every triangle on
         // either side keeps its shape; and a hinge through the first vertex (the frame's origin),
         // which keeps every distance from it.
@@ -601,14 +683,17 @@ mod instanced_test {
                 p
             }
         };
-        assert!(!congruent(&a, &scaled, 100.0));
-        assert!(!congruent(&a, &stretched, 100.0));
-        assert!(!congruent(&a, &moved(&a, fold), 100.0));
-        assert!(!congruent(&a, &moved(&a, hinge), 100.0));
+        assert_eq!(similar(&a, &stretched, 100.0, 100.0), None);
+        assert_eq!(similar(&a, &sheared, 100.0, 100.0), None);
+        assert_eq!(similar(&a, &moved(&a, fold), 100.0, 100.0), None);
+        assert_eq!(similar(&a, &moved(&a, hinge), 100.0, 100.0), None);
+        // Stretched and then scaled back to the same size: still not.
+        let squashed = moved(&a, |p| Vec3::new(p.x * 1.01, p.y, p.z / 1.01));
+        assert_eq!(similar(&a, &squashed, 100.0, 100.0), None);
         // Other triangles, same positions.
         let mut other = a.clone();
         other.triangles[0][2] = other.triangles[5][2];
-        assert!(!congruent(&a, &other, 100.0));
+        assert_eq!(similar(&a, &other, 100.0, 100.0), None);
     }
 
     /// Two charts: a triangle, and a quad of two triangles sharing an edge.
@@ -897,8 +982,12 @@ mod instanced_test {
                 triangles: g.triangles.iter().map(|t| [t[0], t[2], t[1]]).collect(),
                 ..moved(&g, |p| Vec3::new(-p.x, p.y, p.z) + Vec3::new(3.0, 0.0, 0.0))
             },
-            // Not a copy: another size.
-            moved(&g, |p| p * 1.5 + Vec3::new(0.0, 0.0, -3.0)),
+            // A copy half as large again (the largest: the one the others share, at 2/3).
+            moved(&g, |p| r * p * 1.5 + Vec3::new(0.0, 0.0, -3.0)),
+            // Not a copy: stretched along x.
+            moved(&g, |p| {
+                Vec3::new(p.x * 1.5, p.y, p.z) + Vec3::new(4.0, 0.0, -4.0)
+            }),
         ];
         let opts = super::super::UnwrapOptions {
             texel_density: 40.0,
@@ -906,7 +995,16 @@ mod instanced_test {
             padding: 2,
             keep_uvs: false,
         };
-        assert_eq!(classes(&scene, &[0, 1, 2, 3], 40.0), vec![vec![0, 1, 2]]);
+        let c = classes(&scene, &[0, 1, 2, 3, 4], 40.0);
+        assert_eq!(c.len(), 1);
+        assert_eq!(c[0].members, vec![3, 0, 1, 2]);
+        for (s, want) in c[0]
+            .scales
+            .iter()
+            .zip([1.0, 2.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0])
+        {
+            assert!((s - want).abs() < 1e-6, "{:?}", c[0].scales);
+        }
         // The shape's charts, as the unwrap lays them: some with corners cut, so the copies
         // below are packed as octagons and the like, not only rectangles.
         let one = [super::super::Item::Charted(0)];
@@ -920,7 +1018,8 @@ mod instanced_test {
             shape.rects.len()
         );
         let atlas = super::super::unwrap(&scene, &opts, &mut Vec::new()).unwrap();
-        assert_eq!(atlas.instances.len(), 4);
+        assert_eq!(atlas.instances.len(), 5);
+        assert_eq!(atlas.shared_charts, 4);
         for iu in &atlas.instances {
             assert_eq!(
                 iu.triangles.len(),
@@ -948,15 +1047,21 @@ mod instanced_test {
                 })
                 .collect()
         };
-        // The copies' charts are the first's, moved rigidly: every UV edge the same length.
+        // The copies' charts are the largest one's at 2/3 its size, moved rigidly: every UV edge
+        // the same length in the three, 2/3 of the largest's.
         let first = edges(&atlas.instances[0]);
+        let largest = edges(&atlas.instances[3]);
+        assert_eq!(atlas.instances[3].faces, atlas.instances[0].faces);
+        for (a, b) in first.iter().zip(&largest) {
+            assert!((a - b * 2.0 / 3.0).abs() < 1e-3, "{a} vs {b}");
+        }
         for c in &atlas.instances[1..3] {
             assert_eq!(c.faces, atlas.instances[0].faces);
             for (a, b) in first.iter().zip(edges(c)) {
                 assert!((a - b).abs() < 1e-3, "{a} vs {b}");
             }
         }
-        // The larger one is charted at its own size: 1.5² the texels.
+        // Each at its own size: the larger copy 1.5² the texels.
         let area = |iu: &InstanceUv| -> f32 {
             iu.triangles
                 .iter()
@@ -968,17 +1073,25 @@ mod instanced_test {
         };
         let ratio = area(&atlas.instances[3]) / area(&atlas.instances[0]);
         assert!((ratio - 2.25).abs() < 0.05, "area ratio {ratio}");
+        // (Stretching flattens the bumps along x: its own surface's area ratio, not 1.5.)
+        let surface = scene.instances[4].area() / scene.instances[0].area();
+        let ratio = area(&atlas.instances[4]) / area(&atlas.instances[0]);
+        assert!(
+            (ratio as f64 / surface - 1.0).abs() < 0.05,
+            "{ratio} vs {surface}"
+        );
         // Every copy has texels of its own.
         let s = crate::raster::rasterize_traced(&scene, &atlas, 4);
-        let mut per = [0usize; 4];
+        let mut per = [0usize; 5];
         for t in &s.texels {
             let o = &s.origins[t.first as usize..(t.first + t.count) as usize];
             assert!(o.iter().all(|x| x.instance == o[0].instance), "texel {t:?}");
             per[o[0].instance as usize] += 1;
         }
-        // About 40 × 40 texels a copy (the bumps add area), 60 × 60 for the larger one.
+        // About 40 × 40 texels a copy (the bumps add area), 60 × 60 for the larger one, and for
+        // the stretched one by its surface.
         for (i, &n) in per.iter().enumerate() {
-            let want = if i == 3 { 3600.0 } else { 1600.0 };
+            let want = [1600.0, 1600.0, 1600.0, 3600.0, 1600.0 * surface as f32][i];
             assert!(
                 n as f32 > want && (n as f32) < want * 1.4,
                 "instance {i}: {n} texels"

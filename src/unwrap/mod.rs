@@ -62,9 +62,10 @@ const PACK_ATTEMPTS: i32 = 256;
 const MAX_PACK_ATTEMPTS: i32 = 4096;
 
 /// Everything in the unwrap's policy that changes its result, for the cache key.
-pub(crate) const POLICY: [u64; 5] = [
+pub(crate) const POLICY: [u64; 6] = [
     PACK_ATTEMPTS as u64,
     MAX_PACK_ATTEMPTS as u64,
+    instanced::RULES,
     GROUP_TRIANGLES as u64,
     GROUP_MIN_PAGES.to_bits(),
     instanced::MIN_TRIANGLES as u64,
@@ -132,28 +133,41 @@ fn unwrap_grouped(
     }
     use rayon::prelude::*;
     // Shapes placed more than once are charted once, alone, each on its share of the threads
-    // (`instanced.rs`); a shape whose charts cannot be moved as rectangles is charted per copy.
+    // (`instanced.rs`); each copy's charts are laid out at its scale, and a copy whose charts
+    // cannot be (one too large for a page) is charted itself.
     let classes = instanced::classes(scene, &baked, opts.texel_density);
     let class_threads = rayon::current_num_threads().div_ceil(classes.len().max(1));
-    let layouts: Vec<Option<instanced::Layout>> = classes
+    let per_class: Vec<Vec<Option<instanced::Layout>>> = classes
         .par_iter()
         .map(|c| {
-            let one = [Item::Charted(c[0])];
+            let one = [Item::Charted(c.members[0])];
             let mut u = unwrap_group(scene, &one, &[], opts, class_threads, true)?;
             let (uv, charts) = (u.uvs.pop(), u.charts.pop());
             let (uv, charts) = (uv.expect("one mesh in"), charts.expect("one mesh in"));
-            Ok(instanced::layout(
-                uv,
-                &charts,
-                u.unpacked,
-                max_chart_size(opts),
-            ))
+            let max = max_chart_size(opts);
+            Ok(c.distinct_scales()
+                .iter()
+                .map(|&s| {
+                    let scaled = instanced::scaled(&uv, s);
+                    instanced::layout(scaled, &charts, u.unpacked, max)
+                })
+                .collect())
         })
         .collect::<Result<_>>()?;
+    let mut layouts: Vec<Option<instanced::Layout>> = Vec::new();
     let mut shared = vec![None; scene.instances.len()];
-    for (l, c) in classes.iter().enumerate() {
-        if layouts[l].is_some() {
-            for &i in c {
+    let mut shapes = 0;
+    for (c, ls) in classes.iter().zip(per_class) {
+        let (base, scales) = (layouts.len(), c.distinct_scales());
+        shapes += usize::from(ls.iter().any(Option::is_some));
+        layouts.extend(ls);
+        for (&i, s) in c.members.iter().zip(&c.scales) {
+            let l = base
+                + scales
+                    .iter()
+                    .position(|x| x == s)
+                    .expect("every scale laid out");
+            if layouts[l].is_some() {
                 shared[i] = Some(l);
             }
         }
@@ -173,10 +187,7 @@ fn unwrap_grouped(
         .filter(|i| matches!(i, Item::Proxy { .. }))
         .count();
     if copies > 0 {
-        log::debug!(
-            "unwrap: {copies} instances share the charts of {} shapes",
-            layouts.iter().flatten().count()
-        );
+        log::debug!("unwrap: {copies} instances share the charts of {shapes} shapes");
     }
     // Big levels unwrap in groups of whole instances, one xatlas atlas per group on its own
     // thread; each group's pages follow the previous group's. Groups depend only on the level,
