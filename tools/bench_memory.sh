@@ -3,8 +3,8 @@
 # `time` package). Default: metal_rough_spheres_notex (1.04 M triangles) at 2048² pages on the
 # CPU backend, with a sun and ambient; goal < 4 GB. The first run includes xatlas (minutes on a
 # 1M-triangle level of distinct meshes; seconds on this one, whose 98 identical spheres are
-# charted once: unwrap/instanced.rs); later runs take the unwrap from its cache (STEM.unwrap.bin in OUT), and
-# validity from its own (STEM.validity.bin) unless the samples changed.
+# charted once: unwrap/instanced.rs); later runs take the unwrap from its cache (STEM.unwrap.bin
+# in OUT), and validity from its own (STEM.validity.bin) unless the samples changed.
 #
 #     tools/bench_memory.sh [SCENE] [OUT] [extra lumel bake flags...]
 set -euo pipefail

@@ -40,7 +40,8 @@ pub struct Stats {
     pub light_evaluations: u64,
     pub shadow_rays: u64,
     pub degenerate_triangles_dropped: u64,
-    /// Instances whose lightmap charts are copies of another congruent instance's (charted once).
+    /// Instances whose lightmap charts are copies of a similar instance's (moved, turned,
+    /// mirrored or scaled; the shape charted once).
     pub instances_sharing_charts: u64,
     /// Samples inside closed geometry, dropped before the bake.
     pub invalid_samples: u64,

@@ -3,8 +3,8 @@
 //! so a lights- or samples-only change skips xatlas — as Godot commits its unwrap caches.
 //!
 //! Format (little-endian): magic `LUMELUV2`, 64-byte hex key, page_size, pages, texel_density,
-//! instances with shared charts, instance count, then per instance: index, vertex count, (xref, page, u, v) per vertex,
-//! triangle count, (a, b, c, face) per triangle.
+//! instances with shared charts, instance count, then per instance: index, vertex count,
+//! (xref, page, u, v) per vertex, triangle count, (a, b, c, face) per triangle.
 
 use super::{Atlas, InstanceUv, UnwrapOptions, UvVertex};
 use crate::scene::Scene;

@@ -137,15 +137,20 @@ fn unwrap_grouped(
     // cannot be (one too large for a page) is charted itself.
     let classes = instanced::classes(scene, &baked, opts.texel_density);
     let class_threads = rayon::current_num_threads().div_ceil(classes.len().max(1));
+    let sizes: Vec<Vec<f64>> = classes
+        .iter()
+        .map(instanced::Class::distinct_scales)
+        .collect();
     let per_class: Vec<Vec<Option<instanced::Layout>>> = classes
         .par_iter()
-        .map(|c| {
+        .zip(&sizes)
+        .map(|(c, sizes)| {
             let one = [Item::Charted(c.members[0])];
             let mut u = unwrap_group(scene, &one, &[], opts, class_threads, true)?;
             let (uv, charts) = (u.uvs.pop(), u.charts.pop());
             let (uv, charts) = (uv.expect("one mesh in"), charts.expect("one mesh in"));
             let max = max_chart_size(opts);
-            Ok(c.distinct_scales()
+            Ok(sizes
                 .iter()
                 .map(|&s| {
                     let scaled = instanced::scaled(&uv, s);
@@ -157,8 +162,8 @@ fn unwrap_grouped(
     let mut layouts: Vec<Option<instanced::Layout>> = Vec::new();
     let mut shared = vec![None; scene.instances.len()];
     let mut shapes = 0;
-    for (c, ls) in classes.iter().zip(per_class) {
-        let (base, scales) = (layouts.len(), c.distinct_scales());
+    for ((c, scales), ls) in classes.iter().zip(&sizes).zip(per_class) {
+        let base = layouts.len();
         shapes += usize::from(ls.iter().any(Option::is_some));
         layouts.extend(ls);
         for (&i, s) in c.members.iter().zip(&c.scales) {
@@ -338,17 +343,24 @@ fn unwrap_group(
 ) -> Result<Unwrapped> {
     xatlas_shim::prepare();
     let mut atlas = xatlas_rs::Xatlas::new();
-    // Keep the per-mesh buffers alive until Generate has copied them.
+    // Keep the per-mesh buffers alive until Generate has copied them: `keep[mesh[k]]` is the
+    // k-th item's. The copies of one layout share its proxy's buffers.
     let mut keep = Vec::new();
+    let mut mesh = Vec::with_capacity(group.len());
+    let mut proxies: std::collections::BTreeMap<usize, usize> = Default::default();
     let mut used_vertices: Vec<Vec<u32>> = Vec::new();
     for &item in group {
         let i = match item {
             Item::Charted(i) => i,
             Item::Proxy { layout, .. } => {
-                let l = layouts[layout]
-                    .as_ref()
-                    .expect("a proxy's shape has a layout");
-                keep.push(instanced::proxy(l));
+                let k = *proxies.entry(layout).or_insert_with(|| {
+                    let l = layouts[layout]
+                        .as_ref()
+                        .expect("a proxy's shape has a layout");
+                    keep.push(instanced::proxy(l));
+                    keep.len() - 1
+                });
+                mesh.push(k);
                 used_vertices.push(Vec::new());
                 continue;
             }
@@ -389,12 +401,14 @@ fn unwrap_group(
             .map(|x| (x * 1_048_576.0).round() / 1_048_576.0)
             .collect();
         used_vertices.push(used);
+        mesh.push(keep.len());
         keep.push((pos, nrm, idx));
     }
     // Before the meshes: adding one builds its chart groups as jobs on these threads.
     xatlas_shim::set_threads(threads);
     let adding = std::time::Instant::now();
-    for (pos, nrm, idx) in &keep {
+    for &k in &mesh {
+        let (pos, nrm, idx) = &keep[k];
         let decl = xatlas_rs::MeshDecl {
             vertex_count: (pos.len() / 3) as u32,
             vertex_position_data: bytemuck::cast_slice(pos),
