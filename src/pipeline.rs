@@ -630,7 +630,7 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
     let bin_name = format!("{stem}.bin");
     // Per page its EXR (and clamped values) and PNG; the level's file(s) by name.
     type Encoded = Result<((Vec<u8>, usize), Option<Vec<u8>>)>;
-    type Named = Result<Vec<(String, Vec<u8>)>>;
+    type Named = Result<(Vec<(String, Vec<u8>)>, output::prune::Pruned)>;
     let (encoded, level): (Vec<Encoded>, Named) = rayon::join(
         || {
             baked
@@ -646,20 +646,21 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
                 .collect()
         },
         || {
-            let (json, bin) = output::gltf::export(
+            let (json, bin, pruned) = output::gltf::export(
                 &p.scene,
                 &p.atlas,
                 dir,
                 if glb { None } else { Some(&bin_name) },
             )?;
             let bytes = output::gltf::encode(&json, &bin, glb)?;
-            Ok(if glb {
+            let files = if glb {
                 vec![(format!("{stem}.glb"), bytes)]
             } else if bin.is_empty() {
                 vec![(format!("{stem}.gltf"), bytes)]
             } else {
                 vec![(format!("{stem}.gltf"), bytes), (bin_name.clone(), bin)]
-            })
+            };
+            Ok((files, pruned))
         },
     );
     let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::new();
@@ -687,7 +688,8 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
             "{clamped} values above 65504 were clamped for half-float output"
         ));
     }
-    for (f, bytes) in level? {
+    let (level, reexport) = level?;
+    for (f, bytes) in level {
         files.push((dir.join(&f), bytes));
         outputs.push(f);
     }
@@ -723,6 +725,7 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
         },
         timings_s: p.timings.clone(),
         warnings: p.scene.warnings.clone(),
+        reexport,
         bake_key: p.bake_key.clone(),
         unwrap_cached: p.unwrap_cached,
         validity_cached: baked.validity_cached,

@@ -140,6 +140,21 @@ fn bake_writes_the_output_contract() {
         }
     }
     assert_eq!(prims, 2);
+    // Both source meshes were replaced by their copies and are left out, with their data:
+    // the level holds only the copies, and its buffer only what they use.
+    assert_eq!(doc.meshes().count(), 2);
+    assert_eq!(report["reexport"]["meshes"], 2);
+    let used: usize = doc.views().map(|v| v.length()).sum();
+    let buffer = doc.buffers().next().unwrap().length();
+    assert!(
+        buffer < used + 4 * doc.views().count(),
+        "{buffer} bytes for {used}"
+    );
+    assert_eq!(
+        report["reexport"]["bytes"].as_u64().unwrap(),
+        std::fs::metadata(d.join("level.bin")).unwrap().len(),
+        "the source's buffer, no more, is what was dropped"
+    );
     validate(&out.join("level.gltf"));
 }
 
@@ -147,7 +162,11 @@ fn bake_writes_the_output_contract() {
 /// LUMEL_REQUIRE_VALIDATOR=1, so in CI its absence is a failure, not a skip).
 fn validate(path: &Path) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/validate.mjs");
-    let o = Command::new("node").arg(&script).arg(path).output();
+    let o = Command::new("node")
+        .arg(&script)
+        .arg(path)
+        .arg("--unused")
+        .output();
     match o {
         Ok(o) if o.status.code() == Some(3) || o.status.success() => {
             if o.status.code() == Some(3) {
@@ -164,6 +183,21 @@ fn validate(path: &Path) {
                 0,
                 "validator: {}",
                 serde_json::to_string_pretty(&r["issues"]).unwrap()
+            );
+            // No mesh, accessor or buffer view is left unused (the tests' levels have none
+            // unused to begin with).
+            let unused: Vec<&str> = (r["issues"]["messages"].as_array().unwrap().iter())
+                .filter(|m| m["code"] == "UNUSED_OBJECT")
+                .filter_map(|m| m["pointer"].as_str())
+                .filter(|p| {
+                    let parts: Vec<&str> = p.split('/').collect();
+                    parts.len() == 3 && ["meshes", "accessors", "bufferViews"].contains(&parts[1])
+                })
+                .collect();
+            assert!(
+                unused.is_empty(),
+                "unused in {}: {unused:?}",
+                path.display()
             );
         }
         Ok(o) => panic!("validator failed: {}", String::from_utf8_lossy(&o.stderr)),
@@ -188,7 +222,12 @@ fn glb_in_glb_out() {
         "{names:?}"
     );
     let (doc, buffers, _) = gltf::import(out.join("level.glb")).unwrap();
-    for mesh in doc.meshes().skip(2) {
+    assert_eq!(
+        doc.meshes().count(),
+        2,
+        "the source's meshes, replaced, are left out"
+    );
+    for mesh in doc.meshes() {
         for prim in mesh.primitives() {
             assert!(
                 prim.reader(|b| Some(&buffers[b.index()]))

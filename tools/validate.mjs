@@ -1,5 +1,6 @@
 // Validate a .gltf/.glb with the Khronos glTF validator (npm package gltf-validator) and print
 // its JSON report. Exit 3 when the package is not installed (tests then skip unless CI requires it).
+// UNUSED_OBJECT infos are left out unless the second argument is --unused.
 import fs from 'node:fs';
 import path from 'node:path';
 import { createRequire } from 'node:module';
@@ -17,7 +18,7 @@ const dir = path.dirname(file);
 const report = await validator.validateBytes(data, {
   uri: path.basename(file),
   maxIssues: 100,
-  ignoredIssues: ['UNUSED_OBJECT'],
+  ignoredIssues: process.argv[3] === '--unused' ? [] : ['UNUSED_OBJECT'],
   externalResourceFunction: (uri) =>
     new Promise((resolve, reject) => {
       const p = path.resolve(dir, decodeURIComponent(uri));

@@ -6,8 +6,10 @@
 //! own mesh copy whose vertices are split where the unwrap split them (all attributes gathered
 //! by the unwrap's vertex references), TEXCOORD_1 into its page (and TEXCOORD_0 where the
 //! primitive had none: glTF needs TEXCOORD sets continuous from 0), and `extras.lumel.lightmap`.
-//! All binary data goes into one buffer: `STEM.bin`, or the BIN chunk of `STEM.glb`.
+//! All binary data goes into one buffer: `STEM.bin`, or the BIN chunk of `STEM.glb`. A source
+//! mesh no node uses any more, and the data only it used, is left out ([`super::prune`]).
 
+use super::prune::{Pruned, prune};
 use crate::scene::Scene;
 use crate::scene::accessor::{component_size, read_raw};
 use crate::unwrap::Atlas;
@@ -112,13 +114,13 @@ fn relative_uri(from: &Path, to: &Path) -> Option<String> {
     Some(parts.join("/").replace(' ', "%20"))
 }
 
-/// Build the output document. Returns the JSON and the binary buffer.
+/// Build the output document. Returns the JSON, the binary buffer and what was left out.
 pub fn export(
     scene: &Scene,
     atlas: &Atlas,
     out_dir: &Path,
     bin_name: Option<&str>,
-) -> Result<(Value, Vec<u8>)> {
+) -> Result<(Value, Vec<u8>, Pruned)> {
     let src = &scene.source;
     let mut root = src.raw.clone();
     let obj = root
@@ -375,11 +377,16 @@ pub fn export(
         accessors,
         ..
     } = bin;
+    append(obj, "bufferViews", views);
+    append(obj, "accessors", accessors);
+    obj.insert("buffers".into(), json!([{"byteLength": data.len()}]));
+    let pruned = prune(&mut root, &mut data, &src.raw)?;
+    let obj = root
+        .as_object_mut()
+        .ok_or_else(|| anyhow!("glTF root is not an object"))?;
     while data.len() % 4 != 0 {
         data.push(0);
     }
-    append(obj, "bufferViews", views);
-    append(obj, "accessors", accessors);
     let mut buffer = json!({"byteLength": data.len()});
     if let Some(name) = bin_name {
         buffer["uri"] = json!(name);
@@ -406,7 +413,7 @@ pub fn export(
     }
     let asset = obj.entry("asset").or_insert(json!({"version": "2.0"}));
     asset["generator"] = json!(format!("lumel {} (lightmaps)", env!("CARGO_PKG_VERSION")));
-    Ok((root, data))
+    Ok((root, data, pruned))
 }
 
 fn gl_enum(t: DataType) -> u32 {

@@ -1,5 +1,5 @@
 //! Writing results: EXR atlas pages ([`exr`]), the re-exported level with TEXCOORD_1
-//! ([`gltf`]), PNG previews of pages ([`png`]) and the bake report ([`report`]).
+//! ([`gltf`], less the source meshes its copies replace: [`prune`]), PNG previews of pages ([`png`]) and the bake report ([`report`]).
 //!
 //! Every file is first written under a temporary name in the output folder; only when all of a
 //! bake's files are written are they renamed into place ([`Staging::commit`]), so a bake that
@@ -8,6 +8,7 @@
 pub mod exr;
 pub mod gltf;
 pub mod png;
+pub mod prune;
 pub mod report;
 
 use anyhow::{Context, Result};

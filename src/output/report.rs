@@ -60,6 +60,10 @@ pub struct Report {
     pub stats: Stats,
     pub timings_s: BTreeMap<String, f64>,
     pub warnings: Vec<String>,
+    /// What the re-exported level left out of the source: the meshes its lightmapped copies
+    /// replace everywhere, and the accessors, buffer views and bytes only they used
+    /// (`output::prune`).
+    pub reexport: crate::output::prune::Pruned,
     /// The files this bake wrote (names inside the output folder).
     pub outputs: Vec<String>,
     /// Hash of everything the outputs depend on (`lumel bake` skips a level whose key matches).
