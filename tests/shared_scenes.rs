@@ -84,6 +84,7 @@ fn every_shared_scene_bakes_or_fails_clearly() {
             Ok(rep) => {
                 baked += 1;
                 assert!(rep.stats.texels > 0, "{name}: baked no texels");
+                check_reexport(scene, &j.out_dir, &rep.reexport);
                 table += &format!(
                     "| {name} | baked | {} | {} | {} | {secs:.1} |\n",
                     rep.stats.triangles, rep.stats.texels, rep.stats.shadow_rays
@@ -112,6 +113,117 @@ fn every_shared_scene_bakes_or_fails_clearly() {
         "only {baked} of {} scenes baked:\n{table}",
         list.len()
     );
+}
+
+/// Each mesh's primitives' positions, as raw bytes read through the accessors (the gltf
+/// crate's reader, independent of lumel's export).
+fn mesh_positions(g: &gltf::Gltf, buffers: &[gltf::buffer::Data]) -> Vec<Vec<Vec<[f32; 3]>>> {
+    (g.document.meshes())
+        .map(|m| {
+            (m.primitives())
+                .map(|p| {
+                    let r = p.reader(|b| Some(&buffers[b.index()]));
+                    r.read_positions().map_or(Vec::new(), |it| it.collect())
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// A .gltf's or .glb's JSON as written (gltf-json's typed root leaves out extensions it does
+/// not know, such as `OMI_physics_shape`).
+fn raw_json(path: &Path) -> serde_json::Value {
+    let bytes = std::fs::read(path).unwrap();
+    let json = if bytes.starts_with(b"glTF") {
+        let n = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        &bytes[20..20 + n]
+    } else {
+        &bytes[..]
+    };
+    serde_json::from_slice(json).unwrap()
+}
+
+/// The meshes a physics shape names (`OMI_physics_shape`), in shape order.
+fn shape_meshes(raw: &serde_json::Value) -> Vec<Option<usize>> {
+    let shapes = raw.pointer("/extensions/OMI_physics_shape/shapes");
+    (shapes.and_then(|s| s.as_array()).into_iter().flatten())
+        .map(|s| {
+            (s.as_object().unwrap().values())
+                .find_map(|k| k.get("mesh")?.as_u64())
+                .map(|m| m as usize)
+        })
+        .collect()
+}
+
+/// The re-exported level against its source: it loads with every index in range (the gltf
+/// crate validates them); a mesh the source's physics shapes or unbaked nodes use is still
+/// there with the same positions; and no mesh is left unreferenced but those the source had
+/// unreferenced (the replaced ones were dropped: `output::prune`).
+fn check_reexport(source: &Path, out_dir: &Path, pruned: &lumel::output::prune::Pruned) {
+    let name = source.file_name().unwrap().to_string_lossy().to_string();
+    // Validated where the source validates (a source with a bad index, which lumel warns
+    // about and keeps, keeps it in the re-export too).
+    let open = |p: &Path, validate: bool| {
+        let bytes = std::fs::read(p).unwrap();
+        let g = if validate {
+            gltf::Gltf::from_slice(&bytes)
+        } else {
+            gltf::Gltf::from_slice_without_validation(&bytes)
+        };
+        let g = g.unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let b = gltf::import_buffers(&g.document, p.parent(), g.blob.clone()).unwrap();
+        (g, b)
+    };
+    let valid = gltf::Gltf::from_slice(&std::fs::read(source).unwrap()).is_ok();
+    let (src, src_buf) = open(source, false);
+    let (out, out_buf) = open(&out_dir.join(&name), valid);
+    let (src_pos, out_pos) = (
+        mesh_positions(&src, &src_buf),
+        mesh_positions(&out, &out_buf),
+    );
+    // Physics shapes: the same shapes, each naming a mesh with its source mesh's positions.
+    let out_path = out_dir.join(&name);
+    let (src_raw, out_raw) = (raw_json(source), raw_json(&out_path));
+    let (a, b) = (shape_meshes(&src_raw), shape_meshes(&out_raw));
+    assert_eq!(a.len(), b.len(), "{name}: physics shapes");
+    for (m, n) in a.iter().zip(&b) {
+        if let (Some(m), Some(n)) = (m, n) {
+            assert!(
+                src_pos[*m] == out_pos[*n],
+                "{name}: physics shape mesh {m} is now mesh {n}, with other positions"
+            );
+        }
+    }
+    // Unbaked nodes (no lightmap in the output) keep their source mesh's positions.
+    for (sn, on) in src.document.nodes().zip(out.document.nodes()) {
+        let baked = (on.extras().as_ref()).is_some_and(|e| e.get().contains("lightmap"));
+        if let (false, Some(sm), Some(om)) = (baked, sn.mesh(), on.mesh()) {
+            assert!(
+                src_pos[sm.index()] == out_pos[om.index()],
+                "{name}: unbaked node {}'s mesh has other positions",
+                sn.index()
+            );
+        }
+    }
+    let unreferenced = |g: &gltf::Gltf, raw: &serde_json::Value| {
+        let mut used = vec![false; g.document.meshes().count()];
+        for n in g.document.nodes() {
+            if let Some(m) = n.mesh() {
+                used[m.index()] = true;
+            }
+        }
+        for m in shape_meshes(raw).into_iter().flatten() {
+            used[m] = true;
+        }
+        used.iter().filter(|u| !**u).count()
+    };
+    if pruned.kept_all_because.is_none() {
+        assert_eq!(
+            unreferenced(&out, &out_raw),
+            unreferenced(&src, &src_raw),
+            "{name}: meshes left unreferenced ({pruned:?})"
+        );
+    }
 }
 
 /// zdm2 at 4.1 texels/m on 1024² pages leaves some tiny charts unplaced (xatlas marks their
