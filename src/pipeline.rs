@@ -652,6 +652,18 @@ fn write_outputs(job: &Job, p: &mut Prepared, baked: &Baked) -> Result<(Report, 
                 dir,
                 if glb { None } else { Some(&bin_name) },
             )?;
+            match &pruned.kept_all_because {
+                Some(why) => log::info!("re-export: {why}"),
+                None if pruned.meshes > 0 => log::info!(
+                    "re-export: left out {} source mesh{} replaced by lightmapped copies \
+                     ({} accessors, {:.1} MB)",
+                    pruned.meshes,
+                    if pruned.meshes == 1 { "" } else { "es" },
+                    pruned.accessors,
+                    pruned.bytes as f64 / 1e6
+                ),
+                None => {}
+            }
             let bytes = output::gltf::encode(&json, &bin, glb)?;
             let files = if glb {
                 vec![(format!("{stem}.glb"), bytes)]
