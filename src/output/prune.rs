@@ -191,6 +191,29 @@ fn marker(mark: &mut [bool]) -> impl FnMut(&mut Value) + '_ {
     }
 }
 
+/// Of `n` items that `referrers` name (each's references visited by `refs`): those a dropped
+/// referrer (`dropped[k]`) names, and those a kept one names.
+fn marks<'a>(
+    referrers: impl Iterator<Item = &'a mut Value>,
+    dropped: &[bool],
+    n: usize,
+    mut refs: impl FnMut(&mut Value, &mut dyn FnMut(&mut Value)),
+) -> (Vec<bool>, Vec<bool>) {
+    let (mut by_dropped, mut by_kept) = (vec![false; n], vec![false; n]);
+    for (r, &d) in referrers.zip(dropped) {
+        let mark = if d { &mut by_dropped } else { &mut by_kept };
+        refs(r, &mut marker(mark));
+    }
+    (by_dropped, by_kept)
+}
+
+/// The items only dropped referrers name: to be dropped too.
+fn only(by_dropped: &[bool], by_kept: &[bool]) -> Vec<bool> {
+    (by_dropped.iter().zip(by_kept))
+        .map(|(&d, &k)| d && !k)
+        .collect()
+}
+
 /// New index of each kept item, None for a dropped one.
 fn renumbering(drop: &[bool]) -> Vec<Option<usize>> {
     let mut next = 0;
@@ -255,41 +278,24 @@ pub fn prune(root: &mut Value, data: &mut Vec<u8>, source: &Value) -> Result<Pru
         return Ok(Pruned::default());
     }
 
-    // Accessors: candidates are those a dropped mesh uses; kept, those anything else uses.
+    // Accessors: dropped where only dropped meshes name them; then buffer views, where only
+    // dropped accessors do (images, always kept, name views too).
     let n_acc = len(root, "accessors");
-    let (mut cand_acc, mut used_acc) = (vec![false; n_acc], vec![false; n_acc]);
-    for (mesh, &dropped) in items_mut(root, "meshes").zip(&drop_mesh) {
-        let mark = if dropped {
-            &mut cand_acc
-        } else {
-            &mut used_acc
-        };
-        mesh_accessor_refs(mesh, &mut marker(mark));
-    }
-    other_accessor_refs(root, &mut marker(&mut used_acc));
-    let drop_acc: Vec<bool> = (cand_acc.iter().zip(&used_acc))
-        .map(|(&c, &u)| c && !u)
-        .collect();
-
-    // Buffer views, likewise from the accessors (and images, always kept).
+    let (cand, mut used) = marks(items_mut(root, "meshes"), &drop_mesh, n_acc, |m, f| {
+        mesh_accessor_refs(m, &mut |v| f(v))
+    });
+    other_accessor_refs(root, &mut marker(&mut used));
+    let drop_acc = only(&cand, &used);
     let n_view = len(root, "bufferViews");
-    let (mut cand_view, mut used_view) = (vec![false; n_view], vec![false; n_view]);
-    for (acc, &dropped) in items_mut(root, "accessors").zip(&drop_acc) {
-        let mark = if dropped {
-            &mut cand_view
-        } else {
-            &mut used_view
-        };
-        accessor_view_refs(acc, &mut marker(mark));
-    }
+    let (cand, mut used) = marks(items_mut(root, "accessors"), &drop_acc, n_view, |a, f| {
+        accessor_view_refs(a, &mut |v| f(v))
+    });
     for image in items_mut(root, "images") {
         if let Some(v) = image.get_mut("bufferView") {
-            marker(&mut used_view)(v);
+            marker(&mut used)(v);
         }
     }
-    let drop_view: Vec<bool> = (cand_view.iter().zip(&used_view))
-        .map(|(&c, &u)| c && !u)
-        .collect();
+    let drop_view = only(&cand, &used);
 
     // Renumber every reference, then drop the items.
     let (mesh_map, acc_map, view_map) = (
