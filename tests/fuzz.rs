@@ -1,7 +1,7 @@
 //! Hard case 14, fuzzing: mutated glTF/GLB bytes and random meshes through load → unwrap →
-//! bake on a tiny atlas never panic and never produce a non-finite texel. Deterministic (seeded
-//! xorshift), bounded in time by LUMEL_FUZZ_SECONDS (default 15; .ci/run sets 60), and prints
-//! the executions it reached.
+//! bake → re-export on a tiny atlas never panic and never produce a non-finite texel.
+//! Deterministic (seeded xorshift), bounded in time by LUMEL_FUZZ_SECONDS (default 15; .ci/run
+//! sets 60), and prints the executions it reached.
 
 mod common;
 use common::*;
@@ -129,7 +129,7 @@ fn mutated_and_random_inputs_never_panic_or_bake_nan() {
     let seeds = seeds();
     let mut r = Rng(0x9E37_79B9_7F4A_7C15);
     let start = Instant::now();
-    let (mut execs, mut baked, mut rejected) = (0u64, 0u64, 0u64);
+    let (mut execs, mut baked, mut rejected, mut unexported) = (0u64, 0u64, 0u64, 0u64);
     // A panic hook that stays quiet: a panic is reported below, with its input saved.
     std::panic::set_hook(Box::new(|_| {}));
     while start.elapsed() < Duration::from_secs(secs) {
@@ -152,7 +152,12 @@ fn mutated_and_random_inputs_never_panic_or_bake_nan() {
         let t0 = Instant::now();
         let out = std::panic::catch_unwind(|| {
             let mut p = lumel::pipeline::prepare(&j)?;
-            lumel::pipeline::bake_prepared(&mut p, BackendChoice::Cpu, false)
+            let b = lumel::pipeline::bake_prepared(&mut p, BackendChoice::Cpu, false)?;
+            // The re-export too (its pruning renumbers whatever the mutated JSON holds); an
+            // error there is counted apart.
+            let exported = lumel::output::gltf::export(&p.scene, &p.atlas, &d, None)
+                .and_then(|(json, bin, _)| lumel::output::gltf::encode(&json, &bin, true));
+            anyhow::Ok((b, exported.is_ok()))
         });
         execs += 1;
         if t0.elapsed() > Duration::from_secs(5) {
@@ -171,8 +176,15 @@ fn mutated_and_random_inputs_never_panic_or_bake_nan() {
                 let _ = std::panic::take_hook();
                 panic!("input {} panicked (saved)", keep.display());
             }
-            Ok(Ok(b)) => {
+            Ok(Ok((b, exported))) => {
                 baked += 1;
+                unexported += u64::from(!exported);
+                if !exported && unexported <= 10 {
+                    // A level that bakes must re-export: its bake would otherwise be lost.
+                    let keep = d.join(format!("unexported-{execs}.{ext}"));
+                    std::fs::write(&keep, &bytes).unwrap();
+                    eprintln!("baked but not re-exported: {} (saved)", keep.display());
+                }
                 assert!(
                     b.texel_values.iter().flatten().all(|v| v.is_finite()),
                     "non-finite texel from {}",
@@ -189,10 +201,17 @@ fn mutated_and_random_inputs_never_panic_or_bake_nan() {
     }
     let _ = std::panic::take_hook();
     eprintln!(
-        "fuzz: {execs} executions in {secs} s ({baked} baked, {rejected} rejected with an error)"
+        "fuzz: {execs} executions in {secs} s ({baked} baked, {unexported} of them not \
+         re-exported, {rejected} rejected with an error)"
     );
     assert!(
         execs > 50 && baked > 0 && rejected > 0,
         "{execs} {baked} {rejected}"
+    );
+    assert_eq!(
+        unexported,
+        0,
+        "baked levels that did not re-export (saved in {})",
+        d.display()
     );
 }
