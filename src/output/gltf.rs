@@ -9,7 +9,7 @@
 //! All binary data goes into one buffer: `STEM.bin`, or the BIN chunk of `STEM.glb`. A source
 //! mesh no node uses any more, and the data only it used, is left out ([`super::prune`]).
 
-use super::prune::{Pruned, prune};
+use super::prune::{Pruned, prune, referenced_meshes};
 use crate::scene::Scene;
 use crate::scene::accessor::{component_size, read_raw};
 use crate::unwrap::Atlas;
@@ -123,6 +123,8 @@ pub fn export(
 ) -> Result<(Value, Vec<u8>, Pruned)> {
     let src = &scene.source;
     let mut root = src.raw.clone();
+    // What the source references, before its nodes are pointed at their copies (`prune`).
+    let referenced = referenced_meshes(&mut root);
     let obj = root
         .as_object_mut()
         .ok_or_else(|| anyhow!("glTF root is not an object"))?;
@@ -380,7 +382,7 @@ pub fn export(
     append(obj, "bufferViews", views);
     append(obj, "accessors", accessors);
     obj.insert("buffers".into(), json!([{"byteLength": data.len()}]));
-    let pruned = prune(&mut root, &mut data, &src.raw)?;
+    let pruned = prune(&mut root, &mut data, &referenced)?;
     let obj = root
         .as_object_mut()
         .ok_or_else(|| anyhow!("glTF root is not an object"))?;

@@ -253,10 +253,18 @@ fn retain_indexed(root: &mut Value, key: &str, drop: &[bool]) {
     }
 }
 
-/// Drop from `root` (the re-export, its one buffer `data`) the meshes `source` (the input
-/// document) references and `root` no longer does, and the accessors, buffer views and bytes
-/// only they used (see the module's note).
-pub fn prune(root: &mut Value, data: &mut Vec<u8>, source: &Value) -> Result<Pruned> {
+/// Which meshes something in `root` references (a node or a physics shape): taken of the
+/// source document, before the export points its nodes at their copies, for [`prune`].
+pub fn referenced_meshes(root: &mut Value) -> Vec<bool> {
+    let mut used = vec![false; len(root, "meshes")];
+    mesh_refs(root, &mut marker(&mut used));
+    used
+}
+
+/// Drop from `root` (the re-export, its one buffer `data`) the meshes the source referenced
+/// (`before`: [`referenced_meshes`] of the source document) and `root` no longer does, and the
+/// accessors, buffer views and bytes only they used (see the module's note).
+pub fn prune(root: &mut Value, data: &mut Vec<u8>, before: &[bool]) -> Result<Pruned> {
     if let Some(name) = unknown_extension(root) {
         return Ok(Pruned {
             kept_all_because: Some(format!(
@@ -266,11 +274,7 @@ pub fn prune(root: &mut Value, data: &mut Vec<u8>, source: &Value) -> Result<Pru
             ..Pruned::default()
         });
     }
-    let mut source = source.clone();
-    let mut before = vec![false; len(&source, "meshes")];
-    mesh_refs(&mut source, &mut marker(&mut before));
-    let mut after = vec![false; len(root, "meshes")];
-    mesh_refs(root, &mut marker(&mut after));
+    let after = referenced_meshes(root);
     let drop_mesh: Vec<bool> = (after.iter().enumerate())
         .map(|(i, &used)| !used && before.get(i) == Some(&true))
         .collect();
@@ -414,9 +418,9 @@ mod prune_test {
 
     #[test]
     fn a_replaced_mesh_and_what_only_it_used_are_dropped() {
-        let (source, before, data) = level();
+        let (mut source, before, data) = level();
         let (mut out, mut packed) = (before.clone(), data.clone());
-        let pruned = prune(&mut out, &mut packed, &source).unwrap();
+        let pruned = prune(&mut out, &mut packed, &referenced_meshes(&mut source)).unwrap();
         // Mesh 0 and accessor 0 (view 0) go; accessor 1 is the skin's and stays.
         assert_eq!(
             pruned,
@@ -480,7 +484,7 @@ mod prune_test {
 
     #[test]
     fn nothing_is_dropped_under_an_unknown_extension_or_where_nothing_was_replaced() {
-        let (source, before, data) = level();
+        let (mut source, before, data) = level();
         // Declared, or only present as a key of some object's extensions.
         let mut used = before.clone();
         used["extensionsUsed"]
@@ -491,7 +495,7 @@ mod prune_test {
         hidden["meshes"][1]["primitives"][0]["extensions"] = json!({"VENDOR_refs": {"a": 2}});
         for mut doc in [used, hidden] {
             let (copy, mut packed) = (doc.clone(), data.clone());
-            let pruned = prune(&mut doc, &mut packed, &source).unwrap();
+            let pruned = prune(&mut doc, &mut packed, &referenced_meshes(&mut source)).unwrap();
             assert!(pruned.kept_all_because.unwrap().contains("VENDOR_refs"));
             assert_eq!((pruned.meshes, pruned.bytes), (0, 0));
             assert_eq!((doc, packed), (copy, data.clone()));
@@ -499,7 +503,7 @@ mod prune_test {
         // The source itself, re-exported unchanged: nothing it references went unreferenced.
         let (mut doc, mut packed) = (source.clone(), data.clone());
         assert_eq!(
-            prune(&mut doc, &mut packed, &source).unwrap(),
+            prune(&mut doc, &mut packed, &referenced_meshes(&mut source)).unwrap(),
             Pruned::default()
         );
         assert_eq!((doc, packed), (source, data));
@@ -507,10 +511,10 @@ mod prune_test {
 
     #[test]
     fn a_dangling_reference_is_an_error_not_a_broken_file() {
-        let (source, mut out, mut data) = level();
+        let (mut source, mut out, mut data) = level();
         // The source's unused accessor points at a view that does not exist: the
         // renumbering cannot keep the reference, and says so.
         out["accessors"][4]["bufferView"] = json!(99);
-        assert!(prune(&mut out, &mut data, &source).is_err());
+        assert!(prune(&mut out, &mut data, &referenced_meshes(&mut source)).is_err());
     }
 }
