@@ -57,6 +57,11 @@ pub struct MeshInstance {
 }
 
 impl MeshInstance {
+    /// Its texel density: its own where it names one (`extras.lumel`), else the level's.
+    pub fn density_or(&self, level: f32) -> f32 {
+        self.texel_density.unwrap_or(level)
+    }
+
     /// World-space area of its triangles.
     pub fn area(&self) -> f64 {
         self.triangles

@@ -52,6 +52,11 @@ pub(super) struct Layout {
 }
 
 impl Layout {
+    /// Corners of one copy's proxy (every chart's outline's).
+    pub fn proxy_corners(&self) -> usize {
+        self.outlines.iter().map(Vec::len).sum()
+    }
+
     /// Triangles of one copy's proxy (a fan per chart's outline).
     pub fn proxy_triangles(&self) -> usize {
         self.outlines.iter().map(|o| o.len() - 2).sum()
@@ -118,7 +123,7 @@ pub(super) fn classes(scene: &Scene, baked: &[usize], density: f32) -> Vec<Class
             .or_default()
             .push(i);
     }
-    let texels = |i: usize| scene.instances[i].texel_density.unwrap_or(density) as f64;
+    let texels = |i: usize| scene.instances[i].density_or(density) as f64;
     let mut out: Vec<(usize, Class)> = Vec::new();
     for members in buckets.values() {
         // Each class as found: its first member and every member's scale relative to it.
@@ -434,7 +439,7 @@ fn min_width(poly: &[Vec2]) -> f32 {
 /// at their rectangles' places in rows of at most [`PROXY_ROW`] texels, so the coordinates
 /// stay small (xatlas computes in f32).
 pub(super) fn proxy(l: &Layout) -> (Vec<f32>, Vec<f32>, Vec<u32>) {
-    let corners: usize = l.outlines.iter().map(Vec::len).sum();
+    let corners = l.proxy_corners();
     let mut pos = Vec::with_capacity(corners * 3);
     let mut idx = Vec::with_capacity(l.proxy_triangles() * 3);
     let (mut x, mut y, mut row_h) = (0u32, 0u32, 0u32);
@@ -471,8 +476,7 @@ pub(super) fn place(
     placed: &[Vec2],
     pages: &[u32],
 ) -> Option<InstanceUv> {
-    let corners: usize = layout.outlines.iter().map(Vec::len).sum();
-    if placed.len() != corners || pages.len() != layout.rects.len() {
+    if placed.len() != layout.proxy_corners() || pages.len() != layout.rects.len() {
         return None;
     }
     let xref = |k: u32| layout.uv.vertices[k as usize].xref;

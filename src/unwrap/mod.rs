@@ -91,12 +91,16 @@ impl Item {
     fn weight(self, scene: &Scene, layouts: &[Option<instanced::Layout>]) -> usize {
         match self {
             Item::Charted(i) => scene.instances[i].triangles.len(),
-            Item::Proxy { layout, .. } => {
-                let l = layouts[layout].as_ref();
-                l.expect("a proxy's shape has a layout").proxy_triangles()
-            }
+            Item::Proxy { layout, .. } => proxy_layout(layouts, layout).proxy_triangles(),
         }
     }
+}
+
+/// The layout a proxy stands for: proxies are made only for shapes that have one.
+fn proxy_layout(layouts: &[Option<instanced::Layout>], layout: usize) -> &instanced::Layout {
+    layouts[layout]
+        .as_ref()
+        .expect("a proxy's shape has a layout")
 }
 
 /// Charts bigger than this (texels a side) are scaled down to fit a page rather than dropped.
@@ -321,7 +325,7 @@ fn groups_of(
 /// One atlas's result.
 struct Unwrapped {
     uvs: Vec<InstanceUv>,
-    /// With `charts` asked for: for each of `uvs`, xatlas's chart of each vertex (`u32::MAX`:
+    /// With the charts asked for: for each of `uvs`, xatlas's chart of each vertex (`u32::MAX`:
     /// none). Only a shape's own unwrap needs them (`instanced::layout`).
     charts: Vec<Vec<u32>>,
     pages: u32,
@@ -332,14 +336,14 @@ struct Unwrapped {
 }
 
 /// One xatlas atlas over `group`, on `threads` threads (proxies stand for the shared charts in
-/// `layouts`), with each charted instance's chart arrays if `charts`.
+/// `layouts`), with each charted instance's chart arrays if `with_charts`.
 fn unwrap_group(
     scene: &Scene,
     group: &[Item],
     layouts: &[Option<instanced::Layout>],
     opts: &UnwrapOptions,
     threads: usize,
-    charts: bool,
+    with_charts: bool,
 ) -> Result<Unwrapped> {
     xatlas_shim::prepare();
     let mut atlas = xatlas_rs::Xatlas::new();
@@ -354,10 +358,7 @@ fn unwrap_group(
             Item::Charted(i) => i,
             Item::Proxy { layout, .. } => {
                 let k = *proxies.entry(layout).or_insert_with(|| {
-                    let l = layouts[layout]
-                        .as_ref()
-                        .expect("a proxy's shape has a layout");
-                    keep.push(instanced::proxy(l));
+                    keep.push(instanced::proxy(proxy_layout(layouts, layout)));
                     keep.len() - 1
                 });
                 mesh.push(k);
@@ -369,7 +370,7 @@ fn unwrap_group(
         // xatlas sees geometry in texel units (1 unit = 1 texel, a node's own density
         // included): its fixed epsilons (1e-4 for welding colocal vertices, FLT_EPSILON for
         // areas) then mean the same at every scene scale instead of collapsing a 7 mm part.
-        let s = inst.texel_density.unwrap_or(opts.texel_density);
+        let s = inst.density_or(opts.texel_density);
         // Rounded to 1/1024 texel (and normals to 2⁻²⁰): the same level at another scale
         // then gives xatlas the same numbers, not ones that differ in the last bit and pack
         // differently.
@@ -469,7 +470,6 @@ fn unwrap_group(
             group.len()
         );
     }
-    let want_charts = charts;
     let mut out = Vec::new();
     let mut charts = Vec::new();
     let mut pages = 0u32;
@@ -477,9 +477,7 @@ fn unwrap_group(
     let mut misplaced = Vec::new();
     for ((m, &item), used) in meshes.iter().zip(group).zip(&used_vertices) {
         if let Item::Proxy { instance, layout } = item {
-            let l = layouts[layout]
-                .as_ref()
-                .expect("a proxy's shape has a layout");
+            let l = proxy_layout(layouts, layout);
             let triangles = &scene.instances[instance].triangles;
             match place_proxy(m, l, instance, triangles, opts) {
                 Some(iu) => {
@@ -532,7 +530,7 @@ fn unwrap_group(
                 unpacked += 1;
             }
         }
-        if want_charts {
+        if with_charts {
             let mut chart = vec![u32::MAX; vertices.len()];
             for (c, ch) in m.charts.iter().enumerate() {
                 for &k in ch.indices {
@@ -566,7 +564,7 @@ fn pack_attempts(scene: &Scene, group: &[Item], opts: &UnwrapOptions) -> i32 {
         .iter()
         .map(|item| {
             let inst = &scene.instances[item.instance()];
-            let d = inst.texel_density.unwrap_or(opts.texel_density) as f64;
+            let d = inst.density_or(opts.texel_density) as f64;
             inst.area() * d * d
         })
         .sum();
