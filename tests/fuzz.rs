@@ -153,8 +153,8 @@ fn mutated_and_random_inputs_never_panic_or_bake_nan() {
         let out = std::panic::catch_unwind(|| {
             let mut p = lumel::pipeline::prepare(&j)?;
             let b = lumel::pipeline::bake_prepared(&mut p, BackendChoice::Cpu, false)?;
-            // The re-export too (its pruning renumbers whatever the mutated JSON holds); an
-            // error there is counted apart.
+            // The re-export too (its pruning renumbers whatever the mutated JSON holds); a
+            // level that bakes but does not re-export fails the test below.
             let exported = lumel::output::gltf::export(&p.scene, &p.atlas, &d, None)
                 .and_then(|(json, bin, _)| lumel::output::gltf::encode(&json, &bin, true));
             anyhow::Ok((b, exported.is_ok()))

@@ -115,14 +115,14 @@ fn every_shared_scene_bakes_or_fails_clearly() {
     );
 }
 
-/// Each mesh's primitives' positions, as raw bytes read through the accessors (the gltf
-/// crate's reader, independent of lumel's export).
-fn mesh_positions(g: &gltf::Gltf, buffers: &[gltf::buffer::Data]) -> Vec<Vec<Vec<[f32; 3]>>> {
-    (g.document.meshes())
+/// Each mesh's primitives' positions, read through the accessors by the gltf crate's reader
+/// (independent of lumel's export).
+fn mesh_positions(l: &Level) -> Vec<Vec<Vec<[f32; 3]>>> {
+    (l.g.document.meshes())
         .map(|m| {
             (m.primitives())
                 .map(|p| {
-                    let r = p.reader(|b| Some(&buffers[b.index()]));
+                    let r = p.reader(|b| Some(&l.buffers[b.index()]));
                     r.read_positions().map_or(Vec::new(), |it| it.collect())
                 })
                 .collect()
@@ -130,9 +130,18 @@ fn mesh_positions(g: &gltf::Gltf, buffers: &[gltf::buffer::Data]) -> Vec<Vec<Vec
         .collect()
 }
 
-/// A .gltf's or .glb's JSON as written (gltf-json's typed root leaves out extensions it does
-/// not know, such as `OMI_physics_shape`).
-fn raw_json(path: &Path) -> serde_json::Value {
+/// A level read once: the gltf crate's document (validated where it validates) with its
+/// buffers, and its JSON as written (gltf-json's typed root leaves out extensions it does not
+/// know, such as `OMI_physics_shape`).
+struct Level {
+    g: gltf::Gltf,
+    buffers: Vec<gltf::buffer::Data>,
+    raw: serde_json::Value,
+    /// Its indices passed the gltf crate's validation.
+    valid: bool,
+}
+
+fn read_level(path: &Path) -> Level {
     let bytes = std::fs::read(path).unwrap();
     let json = if bytes.starts_with(b"glTF") {
         let n = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
@@ -140,7 +149,21 @@ fn raw_json(path: &Path) -> serde_json::Value {
     } else {
         &bytes[..]
     };
-    serde_json::from_slice(json).unwrap()
+    let raw = serde_json::from_slice(json).unwrap();
+    let (g, valid) = match gltf::Gltf::from_slice(&bytes) {
+        Ok(g) => (g, true),
+        Err(_) => (
+            gltf::Gltf::from_slice_without_validation(&bytes).unwrap(),
+            false,
+        ),
+    };
+    let buffers = gltf::import_buffers(&g.document, path.parent(), g.blob.clone()).unwrap();
+    Level {
+        g,
+        buffers,
+        raw,
+        valid,
+    }
 }
 
 /// The meshes a physics shape names (`OMI_physics_shape`), in shape order.
@@ -161,30 +184,16 @@ fn shape_meshes(raw: &serde_json::Value) -> Vec<Option<usize>> {
 /// unreferenced (the replaced ones were dropped: `output::prune`).
 fn check_reexport(source: &Path, out_dir: &Path, pruned: &lumel::output::prune::Pruned) {
     let name = source.file_name().unwrap().to_string_lossy().to_string();
-    // Validated where the source validates (a source with a bad index, which lumel warns
-    // about and keeps, keeps it in the re-export too).
-    let open = |p: &Path, validate: bool| {
-        let bytes = std::fs::read(p).unwrap();
-        let g = if validate {
-            gltf::Gltf::from_slice(&bytes)
-        } else {
-            gltf::Gltf::from_slice_without_validation(&bytes)
-        };
-        let g = g.unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-        let b = gltf::import_buffers(&g.document, p.parent(), g.blob.clone()).unwrap();
-        (g, b)
-    };
-    let valid = gltf::Gltf::from_slice(&std::fs::read(source).unwrap()).is_ok();
-    let (src, src_buf) = open(source, false);
-    let (out, out_buf) = open(&out_dir.join(&name), valid);
-    let (src_pos, out_pos) = (
-        mesh_positions(&src, &src_buf),
-        mesh_positions(&out, &out_buf),
+    let (src, out) = (read_level(source), read_level(&out_dir.join(&name)));
+    // Valid where the source is (a source with a bad index, which lumel warns about and
+    // keeps, keeps it in the re-export too).
+    assert!(
+        out.valid || !src.valid,
+        "{name}: the re-export does not validate"
     );
+    let (src_pos, out_pos) = (mesh_positions(&src), mesh_positions(&out));
     // Physics shapes: the same shapes, each naming a mesh with its source mesh's positions.
-    let out_path = out_dir.join(&name);
-    let (src_raw, out_raw) = (raw_json(source), raw_json(&out_path));
-    let (a, b) = (shape_meshes(&src_raw), shape_meshes(&out_raw));
+    let (a, b) = (shape_meshes(&src.raw), shape_meshes(&out.raw));
     assert_eq!(a.len(), b.len(), "{name}: physics shapes");
     for (m, n) in a.iter().zip(&b) {
         if let (Some(m), Some(n)) = (m, n) {
@@ -195,7 +204,7 @@ fn check_reexport(source: &Path, out_dir: &Path, pruned: &lumel::output::prune::
         }
     }
     // Unbaked nodes (no lightmap in the output) keep their source mesh's positions.
-    for (sn, on) in src.document.nodes().zip(out.document.nodes()) {
+    for (sn, on) in src.g.document.nodes().zip(out.g.document.nodes()) {
         let baked = (on.extras().as_ref()).is_some_and(|e| e.get().contains("lightmap"));
         if let (false, Some(sm), Some(om)) = (baked, sn.mesh(), on.mesh()) {
             assert!(
@@ -205,22 +214,22 @@ fn check_reexport(source: &Path, out_dir: &Path, pruned: &lumel::output::prune::
             );
         }
     }
-    let unreferenced = |g: &gltf::Gltf, raw: &serde_json::Value| {
-        let mut used = vec![false; g.document.meshes().count()];
-        for n in g.document.nodes() {
+    let unreferenced = |l: &Level| {
+        let mut used = vec![false; l.g.document.meshes().count()];
+        for n in l.g.document.nodes() {
             if let Some(m) = n.mesh() {
                 used[m.index()] = true;
             }
         }
-        for m in shape_meshes(raw).into_iter().flatten() {
+        for m in shape_meshes(&l.raw).into_iter().flatten() {
             used[m] = true;
         }
         used.iter().filter(|u| !**u).count()
     };
     if pruned.kept_all_because.is_none() {
         assert_eq!(
-            unreferenced(&out, &out_raw),
-            unreferenced(&src, &src_raw),
+            unreferenced(&out),
+            unreferenced(&src),
             "{name}: meshes left unreferenced ({pruned:?})"
         );
     }
